@@ -1,0 +1,52 @@
+"""The ``exotraj`` command line: a thin dispatcher over :mod:`exotraj.commands`.
+
+Each module in ``exotraj.commands`` defines ``register(subparsers)``, adding its sub-commands
+with ``set_defaults(func=...)``; ``func(args)`` returns the exit code. User errors
+(:class:`~exotraj.errors.ExotrajError`) print one line and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from exotraj import __version__
+from exotraj.errors import ExotrajError
+
+COMMAND_MODULES = ("data", "demo", "models", "control", "runtime", "export", "report")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="exotraj", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"exotraj {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            mod = importlib.import_module(f"exotraj.commands.{name}")
+        except ModuleNotFoundError as e:  # a command group not built yet
+            if e.name == f"exotraj.commands.{name}":
+                continue
+            raise
+        mod.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except ExotrajError as e:
+        print(f"exotraj: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("exotraj: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

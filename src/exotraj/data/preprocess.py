@@ -1,0 +1,141 @@
+"""Pre-processing of a trial into model inputs and target labels (SPEC section 1).
+
+- Calibration: each trial's hip angles are zeroed at the standing posture (the paper zeroes
+  at standing): the median over the first ``calibration_s`` seconds, using only samples
+  labelled ``stand`` there when there are any. At run time the same offset comes from the
+  first seconds of the stream, so inputs stay causal.
+- Labels: angle as calibrated; velocity = derivative of the calibrated angle, low-pass
+  filtered zero-phase (offline only).
+- Inputs: optionally low-pass filtered *causally* (forward-only IIR), so an input sample
+  never depends on later samples.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+from scipy import signal
+
+from exotraj.data.channels import ACTIVITY_CODE, FEATURE_PRESETS, HIP_ANGLE, TARGET_CHANNELS
+from exotraj.data.trial import Trial
+from exotraj.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class PreprocessConfig:
+    """How a trial becomes inputs and labels; recorded with every dataset and model."""
+
+    features: tuple[str, ...] | str = "kang-1imu"
+    calibrate: bool = True
+    calibration_s: float = 1.0
+    label_cutoff_hz: float = 12.0
+    label_order: int = 2
+    input_cutoff_hz: float | None = None
+    input_order: int = 2
+
+    def __post_init__(self) -> None:
+        if isinstance(self.features, str) and self.features not in FEATURE_PRESETS:
+            raise ConfigError(
+                f"unknown feature preset {self.features!r}; presets: {sorted(FEATURE_PRESETS)} "
+                "(or give a list of channel names)"
+            )
+        if not isinstance(self.features, str):
+            object.__setattr__(self, "features", tuple(self.features))
+            if not self.features:
+                raise ConfigError("features: the feature list is empty")
+        if self.calibration_s <= 0:
+            raise ConfigError(f"calibration_s must be > 0 s, got {self.calibration_s}")
+        if self.label_cutoff_hz <= 0:
+            raise ConfigError(f"label_cutoff_hz must be > 0 Hz, got {self.label_cutoff_hz}")
+        if self.input_cutoff_hz is not None and self.input_cutoff_hz <= 0:
+            raise ConfigError(f"input_cutoff_hz must be > 0 Hz or None, got {self.input_cutoff_hz}")
+        for name in ("label_order", "input_order"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+    @property
+    def feature_names(self) -> tuple[str, ...]:
+        return FEATURE_PRESETS[self.features] if isinstance(self.features, str) else self.features
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["features"] = self.features if isinstance(self.features, str) else list(self.features)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PreprocessConfig":
+        d = dict(d)
+        if isinstance(d.get("features"), list):
+            d["features"] = tuple(d["features"])
+        return cls(**d)
+
+
+@dataclass
+class PreparedTrial:
+    """Model-ready arrays of one trial: ``features`` (T, F) float32, ``targets`` (T, 4) float64."""
+
+    trial: Trial
+    features: np.ndarray
+    targets: np.ndarray
+    offsets: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def activity(self) -> np.ndarray:
+        return self.trial.activity
+
+    def __len__(self) -> int:
+        return len(self.targets)
+
+
+def standing_offset(angle: np.ndarray, activity: np.ndarray, n: int) -> float:
+    """Median angle over the first ``n`` samples, restricted to ``stand`` samples if any."""
+    head, act = angle[:n], activity[:n]
+    stand = head[act == ACTIVITY_CODE["stand"]]
+    return float(np.median(stand if len(stand) else head))
+
+
+def calibration_offsets(trial: Trial, cfg: PreprocessConfig) -> dict[str, float]:
+    if not cfg.calibrate:
+        return {c: 0.0 for c in HIP_ANGLE.values()}
+    n = max(1, int(round(cfg.calibration_s * trial.sample_rate_hz)))
+    return {c: standing_offset(trial.channels[c], trial.activity, n) for c in HIP_ANGLE.values() if c in trial.channels}
+
+
+def velocity_labels(angle: np.ndarray, fs: float, cfg: PreprocessConfig) -> np.ndarray:
+    """Zero-phase low-pass filtered derivative of the angle (offline labels only)."""
+    vel = np.gradient(angle, 1.0 / fs)
+    sos = signal.butter(cfg.label_order, cfg.label_cutoff_hz, fs=fs, output="sos")
+    if len(vel) <= 3 * (2 * len(sos) + 1):
+        return vel
+    return signal.sosfiltfilt(sos, vel)
+
+
+def causal_lowpass(x: np.ndarray, fs: float, cutoff_hz: float, order: int) -> np.ndarray:
+    """Forward-only Butterworth along axis 0, started at the first sample's steady state."""
+    sos = signal.butter(order, cutoff_hz, fs=fs, output="sos")
+    zi = signal.sosfilt_zi(sos)[:, :, None] * x[0][None, None, :]
+    y, _ = signal.sosfilt(sos, x, axis=0, zi=zi)
+    return y
+
+
+def prepare_trial(trial: Trial, cfg: PreprocessConfig) -> PreparedTrial:
+    """Inputs (causal) and labels (may be zero-phase) of one trial."""
+    offsets = calibration_offsets(trial, cfg)
+    names = cfg.feature_names
+    x = trial.matrix(names)
+    for j, name in enumerate(names):
+        if name in offsets:
+            x[:, j] -= offsets[name]
+    if cfg.input_cutoff_hz is not None:
+        x = causal_lowpass(x, trial.sample_rate_hz, cfg.input_cutoff_hz, cfg.input_order)
+    angles = trial.matrix([HIP_ANGLE["l"], HIP_ANGLE["r"]])
+    angles = angles - np.array([offsets[HIP_ANGLE["l"]], offsets[HIP_ANGLE["r"]]])
+    vel = np.stack([velocity_labels(angles[:, k], trial.sample_rate_hz, cfg) for k in range(2)], axis=1)
+    targets = np.concatenate([angles, vel], axis=1)
+    assert targets.shape[1] == len(TARGET_CHANNELS)
+    return PreparedTrial(trial=trial, features=x.astype(np.float32), targets=targets, offsets=offsets)
+
+
+def prepare_all(trials: list[Trial], cfg: PreprocessConfig) -> list[PreparedTrial]:
+    return [prepare_trial(t, cfg) for t in trials]
