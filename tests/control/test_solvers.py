@@ -1,0 +1,135 @@
+"""The fast solver against IPOPT and against a hand-built KKT solution."""
+
+import numpy as np
+import pytest
+
+from exotraj.control.config import MPCConfig
+from exotraj.control.fast import FastMPC
+from exotraj.control.ipopt import IpoptMPC
+from exotraj.control.problem import MPCProblem
+
+from control_helpers import load_real_states, random_case
+
+
+@pytest.fixture(scope="module")
+def pair():
+    p = MPCProblem()
+    return p, FastMPC(p), IpoptMPC(p)
+
+
+def _kkt_unconstrained(p: MPCProblem, x0, ref):
+    """With G = 0 and no bound active the MPC is a linear least-squares problem: build the
+    input-to-state map by simulating unit torques, then solve the normal (KKT) equations."""
+    N, c = p.N, p.config
+    uz = np.zeros((2, N))
+    y0, v0 = p.rollout(x0, uz, ref)
+    Sy, Sv = np.zeros((2, N + 1, N)), np.zeros((2, N + 1, N))
+    for j in range(N):
+        e = uz.copy()
+        e[:, j] = 1.0
+        y, v = p.rollout(x0, e, ref)
+        Sy[:, :, j], Sv[:, :, j] = y - y0, v - v0
+    wy = np.r_[np.full(N, c.Q[0]), c.O[0]]
+    wv = np.r_[np.full(N, c.Q[1]), c.O[1]]
+    D = np.diff(np.eye(N), axis=0) / p.dt
+    u = np.empty((2, N))
+    for jt in range(2):
+        A = np.vstack([np.sqrt(wy)[:, None] * Sy[jt], np.sqrt(wv)[:, None] * Sv[jt],
+                       np.sqrt(c.R) * np.eye(N), np.sqrt(c.P) * D])
+        rhs = np.r_[np.sqrt(wy) * (ref[:, jt] - y0[jt]), np.sqrt(wv) * (ref[:, 2 + jt] - v0[jt]),
+                    np.zeros(N), np.zeros(N - 1)]
+        H = A.T @ A  # KKT of the unconstrained QP: H u = A' rhs
+        u[jt] = np.linalg.solve(H, A.T @ rhs)
+    return u
+
+
+def test_unconstrained_closed_form_without_gravity(timing):
+    p = MPCProblem(MPCConfig(gravity=0.0, tol=1e-10), timing)
+    f = FastMPC(p)
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        x0, ref = random_case(rng, p.N + 1, p.dt, amp=(0.1, 0.3), speed=(2, 4), x0_vel=0.5, x0_ang=0.3)
+        u_ref = _kkt_unconstrained(p, x0, ref)
+        assert np.abs(u_ref).max() < 15  # the case must be unconstrained
+        f.reset()
+        u = f.solve(x0, ref)
+        assert not f.last_used_qp
+        np.testing.assert_allclose(u, u_ref, atol=1e-8)
+
+
+def test_fast_matches_ipopt_on_random_feasible_cases(pair):
+    p, f, ip = pair
+    rng = np.random.default_rng(2)
+    worst = 0.0
+    for _ in range(25):
+        x0, ref = random_case(rng, p.N + 1, p.dt, amp=(0.1, 0.5), speed=(3, 7), x0_vel=2.0)
+        f.reset(), ip.reset()
+        uf, ui = f.solve(x0, ref), ip.solve(x0, ref)
+        worst = max(worst, np.abs(uf - ui).max())
+    assert worst <= 1e-4
+
+
+def test_fast_matches_ipopt_on_a_real_trajectory_receding(pair):
+    p, f, ip = pair
+    X = load_real_states(400)
+    f.reset(), ip.reset()
+    dev = [np.abs(f.solve(X[t], X[t:t + p.N + 1])[:, 0] - ip.solve(X[t], X[t:t + p.N + 1])[:, 0]).max()
+           for t in range(0, len(X) - p.N - 1)]
+    assert max(dev) <= 1e-3
+
+
+def test_torque_bounds_hold_when_active(pair):
+    p, f, ip = pair
+    rng = np.random.default_rng(3)
+    hit = 0
+    for _ in range(25):
+        # fast references: K1 * y'_d alone asks for more than 15 N m
+        x0, ref = random_case(rng, p.N + 1, p.dt, amp=(0.5, 0.8), speed=(8, 12), x0_vel=6.0)
+        f.reset(), ip.reset()
+        uf, ui = f.solve(x0, ref), ip.solve(x0, ref)
+        lo, hi = p.config.torque_bounds
+        assert uf.min() >= lo and uf.max() <= hi
+        hit += bool(np.isclose(np.abs(uf).max(), hi, atol=1e-6))
+        np.testing.assert_allclose(uf, ui, atol=1e-4)
+    assert hit >= 5  # the cases really hit the bounds
+
+
+def test_soft_state_bounds_match_ipopt():
+    cfg = MPCConfig(velocity_bounds=(-2.0, 2.0), angle_bounds=(-0.4, 0.4))
+    p = MPCProblem(cfg)
+    f, ip = FastMPC(p), IpoptMPC(p)
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        x0, ref = random_case(rng, p.N + 1, p.dt, amp=(0.3, 0.6), speed=(4, 8), x0_vel=4.0, x0_ang=0.5)
+        f.reset(), ip.reset()
+        uf, ui = f.solve(x0, ref), ip.solve(x0, ref)
+        assert f.last_used_qp
+        np.testing.assert_allclose(uf, ui, atol=1e-4)
+        # IPOPT may sit 1e-7 outside a hard bound, so compare costs relatively
+        assert p.objective(uf, x0, ref) <= p.objective(ui, x0, ref) * (1 + 1e-6) + 1e-6
+        # the first predicted angle cannot be bounded: x0 outside the bound is not infeasible
+    x0 = np.array([0.5, -0.5, 3.0, -3.0])  # already past the angle and velocity bounds
+    ref = np.zeros((p.N + 1, 4))
+    f.reset(), ip.reset()
+    np.testing.assert_allclose(f.solve(x0, ref), ip.solve(x0, ref), atol=1e-4)
+
+
+def test_solution_is_a_local_minimum(pair):
+    p, f, _ = pair
+    rng = np.random.default_rng(5)
+    x0, ref = random_case(rng, p.N + 1, p.dt)
+    f.reset()
+    u = f.solve(x0, ref)
+    j0 = p.objective(u, x0, ref)
+    for _ in range(20):
+        assert p.objective(u + 1e-3 * rng.standard_normal(u.shape), x0, ref) >= j0 - 1e-9
+
+
+def test_warm_start_changes_nothing_but_speed(pair):
+    p, f, _ = pair
+    rng = np.random.default_rng(6)
+    x0, ref = random_case(rng, p.N + 1, p.dt)
+    f.reset()
+    cold = f.solve(x0, ref)
+    warm = f.solve(x0, ref)  # warm-started from the shifted solution
+    np.testing.assert_allclose(cold, warm, atol=1e-5)
