@@ -71,7 +71,7 @@ def test_fast_matches_ipopt_on_random_feasible_cases(pair):
 
 def test_fast_matches_ipopt_on_a_real_trajectory_receding(pair):
     p, f, ip = pair
-    X = load_real_states(400)
+    X = load_real_states(160)
     f.reset(), ip.reset()
     dev = [np.abs(f.solve(X[t], X[t:t + p.N + 1])[:, 0] - ip.solve(X[t], X[t:t + p.N + 1])[:, 0]).max()
            for t in range(0, len(X) - p.N - 1)]

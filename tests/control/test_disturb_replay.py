@@ -1,0 +1,70 @@
+import numpy as np
+import pytest
+
+from exotraj.control.controller import CONTROLLERS, make_controller
+from exotraj.control.config import MPCConfig, PDConfig
+from exotraj.control.disturb import DISTURBANCES, disturb
+from exotraj.control.replay import future_windows, replay
+from exotraj.errors import ConfigError, ExotrajError
+
+
+def _targets(T=300):
+    t = np.arange(T) * 0.005
+    w = 2 * np.pi
+    return np.c_[0.4 * np.sin(w * t), 0.4 * np.sin(w * t + np.pi), 0.4 * w * np.cos(w * t),
+                 0.4 * w * np.cos(w * t + np.pi)]
+
+
+def test_disturbances_are_seeded_and_reproducible():
+    refs = np.zeros((50, 21, 4))
+    for kind, level in DISTURBANCES:
+        a, b = disturb(refs, kind, level, seed=7), disturb(refs, kind, level, seed=7)
+        np.testing.assert_array_equal(a, b)
+        if kind != "none":
+            assert not np.array_equal(a, disturb(refs, kind, level, seed=8))
+    g = disturb(np.zeros((2000, 21, 4)), "gauss", 0.2, seed=0)
+    assert g.var() == pytest.approx(0.2, rel=0.02)
+    p = disturb(refs, "pulse", 2.0, seed=0)
+    assert np.all((p != 0).sum(axis=(1, 2)) == 4)  # one step per window, all 4 channels
+    assert set(np.unique(p)) == {0.0, 2.0}
+    assert np.count_nonzero(refs) == 0  # input untouched
+    with pytest.raises(ConfigError):
+        disturb(refs, "laser", 1.0, 0)
+
+
+def test_future_windows_are_the_shifted_targets():
+    X = _targets(40)
+    W = future_windows(X, 21)
+    assert W.shape == (20, 21, 4)
+    np.testing.assert_array_equal(W[5, 3], X[8])
+
+
+def test_replay_pd_is_the_lookahead_error():
+    X = _targets()
+    W = future_windows(X, 21)
+    pd = make_controller("pd", config=PDConfig(torque_bounds=(-100, 100)))
+    u = replay(pd, X[: len(W)], W)
+    e = X[20 : 20 + len(W)] - X[: len(W)]
+    np.testing.assert_allclose(u, 20 * e[:, :2] + 0.005 * e[:, 2:])
+
+
+def test_replay_mpc_keeps_u0_from_the_measured_state():
+    X = _targets(120)
+    W = future_windows(X, 16)
+    c = make_controller("mpc")
+    u = replay(c, X[: len(W)], W)
+    c.reset()
+    for t in (0, 37, 80):
+        np.testing.assert_allclose(u[t], c.solver.solve(X[t], W[t])[:, 0], atol=1e-4)
+
+
+def test_registry_and_errors():
+    assert set(CONTROLLERS) == {"mpc", "mpc-ipopt", "pd"}
+    with pytest.raises(ExotrajError, match="unknown controller"):
+        make_controller("lqr")
+    with pytest.raises(ConfigError, match="MPCConfig"):
+        make_controller("mpc", config=PDConfig())
+    with pytest.raises(ConfigError, match="PDConfig"):
+        make_controller("pd", config=MPCConfig())
+    with pytest.raises(ConfigError, match="reference steps"):
+        replay(make_controller("pd"), _targets(10), np.zeros((10, 5, 4)))
