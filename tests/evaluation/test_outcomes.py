@@ -172,3 +172,13 @@ def test_manifest_errors(tmp_path):
     with pytest.raises(OutcomeError, match=r"missing\.csv: trial file not found"):
         analyze(man)
     assert issubclass(OutcomeError, ExotrajError)
+
+
+def test_outcomes_command(tmp_path, capsys):
+    from exotraj.cli import main
+
+    man = _manifest(tmp_path, {("S1", "assist_off"): (1100.0, 110.0, 0.06), ("S1", "assist_on"): (880.0, 99.0, 0.045)})
+    assert main(["outcomes", "--manifest", str(man), "--json", str(tmp_path / "o.json"),
+                 "--md", str(tmp_path / "o.md")]) == 0
+    assert "-20.0" in capsys.readouterr().out and (tmp_path / "o.json").is_file()
+    assert main(["outcomes", "--manifest", str(tmp_path / "nope.csv")]) == 2
