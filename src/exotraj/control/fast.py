@@ -81,6 +81,16 @@ class FastMPC:
         self._damped = bool(c.damping)
         self._C = c.damping
         self._J0k = _kron(self._J0.T)
+        self._Jeye = _kron(self._J0)  # column convention, for the active-set Jacobian
+        self._PyNk = _kron(PyN)
+        # constraint rows of the active-set path: [torques (2N); scaled bounded states]
+        nst = 2 * Sscaled.shape[0]
+        self._clo = np.r_[np.full(2 * N, self._lo), -np.ones(nst)]
+        self._chi = np.r_[np.full(2 * N, self._hi), np.ones(nst)]
+        self._Cbuf = np.vstack([np.zeros((2 * N, 2 * N)), _kron(Sscaled)])
+        # multiplier of a scaled state row above which the soft bound's slack opens
+        self._slack_price = np.r_[np.full(2 * Sy.shape[0], c.slack_linear * yhalf),
+                                  np.full(2 * Sv.shape[0], c.slack_linear * vhalf)]
         # data-dependent vectors, affine in [x0, reference rows 0..N]: build by probing
         nin = 4 + 4 * (N + 1)
         f0 = self._setup_slow(np.zeros(nin))
@@ -102,7 +112,9 @@ class FastMPC:
         self.reset()
         # the last solve's counts, for benchmarks and tests
         self.last_iterations = 0
-        self.last_used_qp = False
+        self.last_used_qp = False  # True when a bound was active (active-set or QP path)
+        self.last_active = 0
+        self.last_path = ""
 
     def _setup_slow(self, xin: np.ndarray) -> np.ndarray:
         """The per-solve vectors from ``[x0, reference rows 0..N]``, clearly (used to build the map once).
@@ -158,17 +170,91 @@ class FastMPC:
         else:
             u = z + cu + self._c.gravity * s
         st = sfree + A[k3:]
-        inside = converged and np.abs(u - self._center_u).max() <= self._half_u and np.abs(st).max() <= 1.0
-        self.last_used_qp = not inside
-        if not inside:
-            zj = self._sqp(z.reshape(N, 2).T, x0, reference)
-            z = zj.T.ravel()
-            u = self.problem.torque_from_net(zj, x0, reference)
-            np.clip(u, self._lo, self._hi, out=u)  # remove linearisation residue (<= tol)
+        if converged and np.abs(u - self._center_u).max() <= self._half_u and np.abs(st).max() <= 1.0:
+            self.last_used_qp = False
+            self.last_active = 0
+            self.last_path = "newton"
+            self._z = np.concatenate((z[2:], z[-2:]))  # warm start: the shifted solution
+            return u.reshape(N, 2).T
+        self.last_used_qp = True
+        res = self._box_newton(z, yfh, cRB, cu, sfree, Hinv)
+        if res is not None:
+            self.last_path = "active-set"
+            z, u = res
             self._z = np.concatenate((z[2:], z[-2:]))
-            return u
-        self._z = np.concatenate((z[2:], z[-2:]))  # warm start: the shifted solution
-        return u.reshape(N, 2).T
+            return u.reshape(N, 2).T
+        # a state bound is active (or the active-set iteration failed): the general QP path
+        self.last_path = "qp"
+        zj = self._sqp(z.reshape(N, 2).T, x0, reference)
+        z = zj.T.ravel()
+        u = self.problem.torque_from_net(zj, x0, reference)
+        np.clip(u, self._lo, self._hi, out=u)  # remove linearisation residue (<= tol)
+        self._z = np.concatenate((z[2:], z[-2:]))
+        return u
+
+    # --- a bound active: primal-dual active-set Newton, both joints at once -----------------
+    def _box_newton(self, z, yfh, cRB, cu, sfree, Hinv):
+        """Active-set iteration for the bounds: torques hard, bounded states held at their bound.
+
+        Constraint rows ``c(z) = [u(z); scaled bounded states]`` with Jacobian
+        ``[J; S]``, ``J = I + g diag(cos y) Phi_y`` exact at the iterate (S is fixed). Each
+        iteration takes the equality-constrained Newton step with the active rows held at their
+        bounds, ``dz = -Hinv (grad + C_A' lam)``, ``(C_A Hinv C_A') lam = -(b_A + C_A Hinv grad)``;
+        rows whose multiplier has the wrong sign leave the set, violated ones join. A soft state
+        bound held with a multiplier below its linear slack price is exactly the soft problem's
+        solution (zero slack); above that price the slack would open, which this path leaves to
+        the QP (returns None), as it does when it does not settle.
+        """
+        n2 = 2 * self.N
+        c, g = self._c, self._c.gravity
+        k1, k3 = self._sizes[0], self._sizes[2]
+        lo, hi = self._clo, self._chi
+        nc = len(lo)
+        up = np.zeros(nc, dtype=bool)
+        low = np.zeros(nc, dtype=bool)
+        lam = np.zeros(nc)
+        C = self._Cbuf
+        for it in range(c.max_iter):
+            A = z @ self._Mbig
+            Y = yfh + A[:k1]
+            s = np.sin(Y)
+            cosY = np.cos(Y)
+            RG = A[k1:k3] + cRB + s @ self._gRR
+            grad = RG[n2:] + (cosY * RG[:n2]) @ self._gPyN
+            cv = np.concatenate(((z @ self._J0k if self._damped else z) + cu + g * s, sfree + A[k3:]))
+            new_up = (up & (lam >= 0)) | (cv > hi)
+            new_low = (low & (lam <= 0)) | (cv < lo)
+            changed = it == 0 or (new_up != up).any() or (new_low != low).any()
+            up, low = new_up, new_low
+            act = up | low
+            Hg = Hinv @ grad
+            lam = np.zeros(nc)
+            if act.any():
+                idx = np.flatnonzero(act)
+                C[:n2] = self._Jeye + (g * cosY)[:, None] * self._PyNk  # exact torque Jacobian
+                CA = C[idx]
+                HC = Hinv @ CA.T
+                bA = np.where(up[idx], hi[idx], lo[idx]) - cv[idx]
+                try:
+                    lamA = np.linalg.solve(CA @ HC, -(bA + CA @ Hg))
+                except np.linalg.LinAlgError:  # dependent active rows: leave it to the QP
+                    return None
+                dz = -(Hg + HC @ lamA)
+                lam[idx] = lamA
+            else:
+                dz = -Hg
+            z = z + dz
+            if not changed and dz @ dz < self._tol2 and (lam[up] >= 0).all() and (lam[low] <= 0).all():
+                if (np.abs(lam[n2:]) > self._slack_price).any():
+                    return None  # a slack would open: the QP path handles it
+                u = (z @ self._J0k if self._damped else z) + cu + g * np.sin(yfh + z @ self._Mbig[:, :k1])
+                if u.max() > self._hi + 1e-6 or u.min() < self._lo - 1e-6:
+                    continue
+                self.last_iterations += it + 1
+                self.last_active = int(act.sum())
+                np.clip(u, self._lo, self._hi, out=u)  # linearisation residue of the held bounds (<= tol)
+                return z, u
+        return None
 
     # --- bounds active: Gauss-Newton SQP with DAQP, per joint --------------------------------
     def _sqp(self, z: np.ndarray, x0: np.ndarray, reference: np.ndarray) -> np.ndarray:

@@ -1,0 +1,78 @@
+"""``exotraj bench mpc``: the fast MPC solver against CASADi + IPOPT on one recorded trial.
+
+Run as on a wearer (SPEC section 4): at each tick both solvers start from the recorded state with
+the true future as reference, and the applied torques u_0 are compared. Both solvers are timed
+in the same loop, alternately, so they see the same machine load; the first ``warmup`` ticks are
+left out of the timings (not out of the torque comparison).
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+
+import numpy as np
+from tqdm import tqdm
+
+from exotraj.control.config import MPCConfig
+from exotraj.control.fast import FastMPC
+from exotraj.control.ipopt import IpoptMPC
+from exotraj.control.problem import MPCProblem
+from exotraj.control.replay import future_windows
+from exotraj.timing import Timing
+
+
+def machine() -> dict:
+    return {"processor": platform.processor() or platform.machine(), "node": platform.node(),
+            "cpu_count": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()}
+
+
+def _stats(t_s: np.ndarray) -> dict:
+    ms = np.asarray(t_s) * 1e3
+    return {"median_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)), "max_ms": float(ms.max()),
+            "mean_ms": float(ms.mean())}
+
+
+def bench_mpc(targets: np.ndarray, timing: Timing | None = None, config: MPCConfig | None = None, *,
+              max_steps: int | None = None, warmup: int = 50, progress: bool = True) -> dict:
+    """Time both solvers tick by tick on ``targets`` (T, 4); returns the bench record."""
+    timing = timing or Timing()
+    problem = MPCProblem(config or MPCConfig(), timing)
+    fast, ipopt = FastMPC(problem), IpoptMPC(problem)
+    refs = future_windows(targets, problem.N + 1)
+    states = np.asarray(targets[: len(refs)], dtype=float)
+    T = len(refs) if max_steps is None else min(len(refs), max_steps)
+    tf, ti = np.empty(T), np.empty(T)
+    uf, ui = np.empty((T, 2)), np.empty((T, 2))
+    used_qp = np.zeros(T, dtype=bool)
+    iters = np.zeros(T, dtype=int)
+    clock = time.perf_counter
+    for t in tqdm(range(T), desc="bench mpc", unit="tick", disable=not progress, mininterval=1.0):
+        x0, ref = states[t], refs[t]
+        t0 = clock()
+        u = fast.solve(x0, ref)
+        t1 = clock()
+        v = ipopt.solve(x0, ref)
+        t2 = clock()
+        tf[t], ti[t] = t1 - t0, t2 - t1
+        uf[t], ui[t] = u[:, 0], v[:, 0]
+        used_qp[t], iters[t] = fast.last_used_qp, fast.last_iterations
+    w = min(warmup, T - 1)
+    dev = np.abs(uf - ui).max(axis=1)
+    lo, hi = problem.config.torque_bounds
+    fast_s, ipopt_s = _stats(tf[w:]), _stats(ti[w:])
+    return {
+        "fast": {**fast_s, "solver": "condensed exact-gradient Newton (+ DAQP SQP when a bound is active)",
+                 "median_iterations": float(np.median(iters)), "bounds_active_fraction": float(used_qp.mean()),
+                 "median_ms_bounds_inactive": float(np.median(tf[w:][~used_qp[w:]]) * 1e3) if (~used_qp[w:]).any() else None,
+                 "median_ms_bounds_active": float(np.median(tf[w:][used_qp[w:]]) * 1e3) if used_qp[w:].any() else None},
+        "ipopt": {**ipopt_s, "solver": "CasADi nlpsol ipopt (MUMPS), warm-started primal"},
+        "speedup": ipopt_s["median_ms"] / fast_s["median_ms"],
+        "max_torque_dev_nm": float(dev.max()),
+        "max_torque_dev_nm_bounds_inactive": float(dev[~used_qp].max()) if (~used_qp).any() else None,
+        "max_torque_dev_nm_bounds_active": float(dev[used_qp].max()) if used_qp.any() else None,
+        "max_bound_violation_nm": float(max(0.0, uf.max() - hi, lo - uf.min())),
+        "steps": int(T), "warmup_steps": int(w),
+        "timing": timing.to_dict(), "mpc": problem.config.to_dict(), "machine": machine(),
+    }
