@@ -1,0 +1,575 @@
+"""Predictor commands: ``train``, ``evaluate``, ``compare``, ``plot-predictions``, ``ablate``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from exotraj.errors import ConfigError, ExotrajError
+
+DEFAULT_MODELS = ("fastfm", "fm", "lstm", "tcn", "transformer")
+
+
+# -- option helpers -----------------------------------------------------------------------------
+def _csv(s: str | None) -> list[str]:
+    return [x.strip() for x in s.split(",") if x.strip()] if s else []
+
+
+def _ints(s: str | None, what: str) -> list[int]:
+    try:
+        out = [int(x) for x in _csv(s)]
+    except ValueError:
+        raise ConfigError(f"{what}: expected comma-separated integers, got {s!r}") from None
+    if any(v < 1 for v in out):
+        raise ConfigError(f"{what}: values must be >= 1, got {s!r}")
+    return out
+
+
+def _value(v: str):
+    for conv in (int, float):
+        try:
+            return conv(v)
+        except ValueError:
+            pass
+    if v.lower() in ("true", "false"):
+        return v.lower() == "true"
+    return v
+
+
+def _overrides(items: list[str] | None) -> dict:
+    out = {}
+    for it in items or []:
+        if "=" not in it:
+            raise ConfigError(f"--set expects KEY=VALUE, got {it!r}")
+        k, v = it.split("=", 1)
+        out[k.strip().replace("-", "_")] = _value(v.strip())
+    return out
+
+
+def add_data_args(p: argparse.ArgumentParser, train: bool = False, test: bool = False, subjects: bool = False):
+    p.add_argument("--dataset", default="hipexo-kang", help="dataset reader name (default hipexo-kang)")
+    p.add_argument("--root", default=None, help="dataset folder")
+    p.add_argument("--features", default="kang-1imu", help="feature preset (default kang-1imu)")
+    if train:
+        p.add_argument("--train-subjects", default=None, help="comma-separated training subjects")
+    if test:
+        p.add_argument("--test-subjects", default=None, help="comma-separated cross-subject test subjects")
+    if subjects:
+        p.add_argument("--subjects", default=None, help="comma-separated subjects to evaluate on")
+    p.add_argument("--split-seed", type=int, default=0, help="seed of the InDist/validation blocks")
+
+
+def add_budget_args(p: argparse.ArgumentParser):
+    g = p.add_argument_group("training budget")
+    g.add_argument("--preset", default="cpu", choices=("cpu", "paper"))
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--max-steps", type=int, default=None)
+    g.add_argument("--max-minutes", type=float, default=None)
+    g.add_argument("--batch-size", type=int, default=None)
+    g.add_argument("--lr", type=float, default=None)
+    g.add_argument("--weight-decay", type=float, default=None)
+    g.add_argument("--warmup-steps", type=int, default=None)
+    g.add_argument("--val-every", type=int, default=None)
+    g.add_argument("--patience", type=int, default=None)
+    g.add_argument("--offset-aug", type=float, default=None, help="std (rad) of random angle offsets per window")
+    g.add_argument("--obs-steps", type=int, default=None, help="T_o (default from Timing: 250)")
+    g.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="model config override, e.g. --set t_in=encoder --set patch=5 (repeatable)")
+    g.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: number of cores)")
+    g.add_argument("--no-progress", action="store_true")
+
+
+def train_config(args, **base):
+    from exotraj.models.train import TrainConfig
+
+    d = dict(base)
+    for a, k in (("max_steps", "max_steps"), ("max_minutes", "max_minutes"), ("batch_size", "batch_size"),
+                 ("lr", "lr"), ("weight_decay", "weight_decay"), ("warmup_steps", "warmup_steps"),
+                 ("val_every", "val_every"), ("patience", "patience"), ("offset_aug", "offset_aug_rad"),
+                 ("threads", "num_threads")):
+        v = getattr(args, a, None)
+        if v is not None:
+            d[k] = v
+    d["seed"] = args.seed
+    return TrainConfig(**d)
+
+
+def load_prepared(dataset: str, root, features: str = "kang-1imu", subjects=None, preprocess=None):
+    from exotraj.data.preprocess import PreprocessConfig, prepare_all
+    from exotraj.data.readers import load_dataset
+
+    cfg = PreprocessConfig.from_dict(preprocess) if preprocess else PreprocessConfig(features=features)
+    trials = load_dataset(dataset, root, subjects or None)
+    return prepare_all(trials, cfg), cfg
+
+
+def _subjects_of(P) -> list[str]:
+    return sorted({p.trial.subject for p in P})
+
+
+def _timing(obs_steps: int | None):
+    from exotraj.timing import Timing
+
+    return Timing() if obs_steps is None else Timing(obs_steps=obs_steps)
+
+
+# -- the building blocks of train / compare -------------------------------------------------------
+def fit_one(name: str, P, split, prep_cfg, args, out_dir: Path | None, timing=None, overrides=None,
+            resume: bool = False, extra: dict | None = None, log=None):
+    """Train predictor ``name`` on ``split``; returns (model, summary)."""
+    from exotraj.data.windows import WindowSet
+    from exotraj.models.registry import build_predictor
+    from exotraj.models.train import fit_normalizer, seed_everything, train_predictor
+
+    timing = timing or _timing(getattr(args, "obs_steps", None))
+    tcfg = train_config(args)
+    train_ws = WindowSet(P, split.train, timing, stride=1)
+    val_ws = WindowSet(P, split.val, timing, stride=5)
+    if len(train_ws) == 0:
+        raise ExotrajError(f"no training windows of length T_o + T_p = {timing.obs_steps + timing.pred_steps}")
+    seed_everything(tcfg.seed)
+    model = build_predictor(name, args.preset, timing, prep_cfg.feature_names, fit_normalizer(train_ws),
+                            **(overrides or {}))
+    ex = {"preprocess": prep_cfg.to_dict(), "dataset": getattr(args, "dataset", None),
+          "train_subjects": list(split.train_subjects), "split_seed": getattr(args, "split_seed", 0),
+          "test_subjects": sorted({P[s.trial].trial.subject for s in split.test.get("crosssub", [])})}
+    ex.update(extra or {})
+    summary = train_predictor(model, train_ws, val_ws, tcfg, out_dir, extra=ex, resume=resume,
+                              progress=not getattr(args, "no_progress", False), log=log)
+    return model, summary
+
+
+def eval_sets(model, P, sets: dict, nfes: list[int], stride: int, k_unc: int = 0, max_windows=None,
+              latency_n: int = 200) -> dict:
+    """Metrics per set and NFE (zero noise), batch-1 latency per NFE, optional uncertainty."""
+    from exotraj.data.windows import WindowSet
+    from exotraj.models.evaluate import evaluate_windows, latency, uncertainty
+
+    out = {"by_nfe": {}, "latency_ms": {}, "stride": stride}
+    wss = {k: WindowSet(P, segs, model.timing, stride=stride) for k, segs in sets.items() if segs}
+    for nfe in nfes:
+        out["by_nfe"][str(nfe)] = {k: evaluate_windows(model, ws, nfe=nfe, max_windows=max_windows)
+                                   for k, ws in wss.items()}
+        out["latency_ms"][str(nfe)] = latency(model, nfe=nfe, n=latency_n)
+    if k_unc and model.is_flow and wss:
+        key = "crosssub" if "crosssub" in wss else next(iter(wss))
+        out["uncertainty"] = {key: uncertainty(model, wss[key], k=k_unc, nfe=nfes[0])}
+    return out
+
+
+# -- train ----------------------------------------------------------------------------------------
+def cmd_train(args) -> int:
+    from exotraj.data.splits import SplitConfig, make_split
+
+    train_subj = _csv(args.train_subjects)
+    test_subj = _csv(args.test_subjects)
+    P, prep = load_prepared(args.dataset, args.root, args.features, (train_subj + test_subj) or None)
+    if not train_subj:
+        train_subj = [s for s in _subjects_of(P) if s not in test_subj]
+    split = make_split(P, train_subj, test_subj or None, SplitConfig(seed=args.split_seed))
+    out = Path(args.out)
+    model, s = fit_one(args.model, P, split, prep, args, out, overrides=_overrides(args.set), resume=args.resume)
+    print(f"{args.model}: {s['steps']} steps ({s['stopped']}), {s['train_minutes']:.2f} min, "
+          f"{s['windows_per_s']:.0f} windows/s, best val MSE {s['best_val']:.4f} at step {s['best_step']}, "
+          f"{s['n_parameters']} parameters -> {out / 'model.pt'}")
+    return 0
+
+
+# -- evaluate -------------------------------------------------------------------------------------
+def _primary(res: dict, nfe: int) -> dict:
+    sets = res["by_nfe"][str(nfe)]
+    key = "crosssub" if "crosssub" in sets else ("subjects" if "subjects" in sets else next(iter(sets)))
+    return key, sets[key]
+
+
+def run_evaluate(run_dir, dataset, root, subjects, nfes, stride, k_unc=0, max_windows=None):
+    from exotraj.data.splits import SplitConfig, make_split
+    from exotraj.data.windows import Segment
+    from exotraj.models.registry import load_predictor, read_payload
+
+    payload = read_payload(run_dir)
+    model = load_predictor(run_dir)
+    extra = payload.get("extra") or {}
+    prep = payload.get("preprocess")
+    if subjects:
+        P, _ = load_prepared(dataset, root, subjects=subjects, preprocess=prep)
+        sets = {"subjects": [Segment(i, 0, len(p)) for i, p in enumerate(P)]}
+    else:
+        train_subj, test_subj = extra.get("train_subjects") or [], extra.get("test_subjects") or []
+        if not train_subj:
+            raise ConfigError(f"{run_dir}: no saved training subjects; pass --subjects")
+        P, _ = load_prepared(dataset, root, subjects=train_subj + test_subj, preprocess=prep)
+        split = make_split(P, train_subj, test_subj or None, SplitConfig(seed=extra.get("split_seed", 0)))
+        sets = dict(split.test)
+        subjects = test_subj or train_subj
+    nfes = nfes or [model.nfe]
+    if not model.is_flow:
+        nfes = [nfes[0]]
+    res = eval_sets(model, P, sets, nfes, stride, k_unc, max_windows)
+    key, prim = _primary(res, nfes[0])
+    out = {"model": model.name, "preset": model.preset, "run_dir": str(run_dir), "nfe": nfes[0], "nfes": nfes,
+           "subjects": list(subjects), "set": key, "ade": prim["ade"], "r2_paper": prim["r2_paper"],
+           "r2": prim["r2"], "latency_ms": res["latency_ms"][str(nfes[0])], "window_stride": stride, **res}
+    return model, out
+
+
+def cmd_evaluate(args) -> int:
+    nfes = _ints(args.nfe, "--nfe") if args.nfe else None
+    _, out = run_evaluate(args.run_dir, args.dataset, args.root, _csv(args.subjects), nfes, args.stride,
+                          args.uncertainty, args.max_windows)
+    for nfe in out["nfes"]:
+        for set_name, m in out["by_nfe"][str(nfe)].items():
+            if not m.get("n_windows"):
+                continue
+            a = m["ade"]
+            print(f"{out['model']} nfe={nfe} {set_name} ({m['n_windows']} windows): ADE combined "
+                  f"{a['combined'].get('20', float('nan')):.4f}/{a['combined'].get('40', float('nan')):.4f} "
+                  f"angle {a['angle'].get('40', float('nan')):.4f} vel {a['velocity'].get('40', float('nan')):.4f} "
+                  f"(T_p 20/40); r2_paper {m['r2_paper']['combined'].get('40', float('nan')):.4f} "
+                  f"r2 {m['r2']['combined'].get('40', float('nan')):.4f}; latency median "
+                  f"{out['latency_ms'][str(nfe)]['median']:.2f} ms p99 {out['latency_ms'][str(nfe)]['p99']:.2f} ms")
+    if "uncertainty" in out:
+        for k, u in out["uncertainty"].items():
+            g = u["groups"]["combined"]
+            print(f"uncertainty ({k}, K={u['k']}): spread {g['mean_spread']:.4f}, Pearson(spread, error) "
+                  f"{g['pearson_spread_error']:.3f}, Spearman {g['spearman_spread_error']:.3f}, "
+                  f"coverage(2 std) {g['coverage_2std']:.3f}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(out, indent=1))
+    return 0
+
+
+# -- compare --------------------------------------------------------------------------------------
+def _f(x, nd=4):
+    return "—" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{nd}f}"
+
+
+def table_rows(results: list[dict]) -> list[dict]:
+    """One row per (model, NFE) from compare results."""
+    rows = []
+    for r in results:
+        for nfe in r["nfes"]:
+            sets = r["by_nfe"][str(nfe)]
+            row = {"model": r["model"], "nfe": nfe if r["is_flow"] else None, "latency_ms": r["latency_ms"][str(nfe)],
+                   "train_minutes": r["train"]["train_minutes"], "steps": r["train"]["steps"],
+                   "n_parameters": r["train"]["n_parameters"]}
+            for s in ("indist", "crosssub"):
+                if s in sets and sets[s].get("n_windows"):
+                    row[s] = {k: sets[s][k] for k in ("ade", "r2_paper", "r2", "n_windows")}
+            rows.append(row)
+    return rows
+
+
+def markdown_table(rows: list[dict], loso: bool = False) -> str:
+    def g(row, s, key, grp, h):
+        try:
+            return row[s][key][grp][h]
+        except KeyError:
+            return None
+
+    hdr = ("| Method | NFE | InDist ADE (T_p=20) | InDist R²ₚ % | InDist ADE (T_p=40) | InDist R²ₚ % | "
+           "CrossSub ADE (T_p=20) | CrossSub R²ₚ % | CrossSub ADE (T_p=40) | CrossSub R²ₚ % | Time (ms) | train min |")
+    lines = [hdr, "|" + "---|" * 12]
+    for r in rows:
+        cells = [r["model"], str(r["nfe"] or "—")]
+        for s in ("indist", "crosssub"):
+            for h in ("20", "40"):
+                cells.append(_f(g(r, s, "ade", "combined", h)))
+                rp = g(r, s, "r2_paper", "combined", h)
+                cells.append(_f(None if rp is None else 100 * rp, 2))
+        cells += [_f(r["latency_ms"]["median"], 2), _f(r["train_minutes"], 1)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def markdown_groups(rows: list[dict], s: str = "crosssub") -> str:
+    lines = [f"| Method | NFE | angle ADE 20 | angle ADE 40 | velocity ADE 20 | velocity ADE 40 | "
+             f"r2 angle 40 | r2 velocity 40 | R²ₚ angle 40 | R²ₚ velocity 40 |", "|" + "---|" * 10]
+    for r in rows:
+        if s not in r:
+            continue
+        m = r[s]
+        lines.append("| " + " | ".join([r["model"], str(r["nfe"] or "—"),
+                                         _f(m["ade"]["angle"].get("20")), _f(m["ade"]["angle"].get("40")),
+                                         _f(m["ade"]["velocity"].get("20")), _f(m["ade"]["velocity"].get("40")),
+                                         _f(m["r2"]["angle"].get("40"), 3), _f(m["r2"]["velocity"].get("40"), 3),
+                                         _f(m["r2_paper"]["angle"].get("40"), 3),
+                                         _f(m["r2_paper"]["velocity"].get("40"), 3)]) + " |")
+    return "\n".join(lines)
+
+
+def run_compare(args, log=print) -> dict:
+    from exotraj.data.splits import SplitConfig, loso_splits, make_split
+
+    models = _csv(args.models) or list(DEFAULT_MODELS)
+    fm_nfes = _ints(args.fm_nfe, "--fm-nfe")
+    fast_nfes = _ints(args.fastfm_nfe, "--fastfm-nfe")
+    train_subj, test_subj = _csv(args.train_subjects), _csv(args.test_subjects)
+    P, prep = load_prepared(args.dataset, args.root, args.features, (train_subj + test_subj) or None)
+    scfg = SplitConfig(seed=args.split_seed)
+    if args.loso:
+        splits = loso_splits(P, scfg)
+    else:
+        if not test_subj:
+            raise ConfigError("compare needs --test-subjects (or --loso)")
+        train_subj = train_subj or [s for s in _subjects_of(P) if s not in test_subj]
+        splits = [make_split(P, train_subj, test_subj, scfg, name="crosssub")]
+    overrides = _overrides(args.set)
+    out_root = Path(args.out) if args.out else None
+    folds = []
+    t0 = time.time()
+    for split in splits:
+        results = []
+        for name in models:
+            ov = {k: v for k, v in overrides.items() if _accepts(name, k)}
+            run_dir = out_root / split.name / name if out_root else None
+            model, summ = fit_one(name, P, split, prep, args, run_dir, overrides=ov, log=log)
+            nfes = (fm_nfes if name == "fm" else fast_nfes) if model.is_flow else [1]
+            ev = eval_sets(model, P, split.test, nfes, args.stride, args.uncertainty if model.is_flow else 0,
+                           args.max_windows, latency_n=args.latency_n)
+            summ = {k: v for k, v in summ.items() if k != "history"}
+            results.append({"model": name, "is_flow": model.is_flow, "nfes": nfes, "train": summ, **ev})
+            log(f"[{time.time() - t0:6.0f}s] {split.name} {name}: trained {summ['steps']} steps in "
+                f"{summ['train_minutes']:.1f} min; crosssub ADE(40) "
+                + ", ".join(f"nfe{n}={ev['by_nfe'][str(n)].get('crosssub', {}).get('ade', {}).get('combined', {}).get('40', float('nan')):.4f}"
+                            for n in nfes))
+        folds.append({"split": split.name, "train_subjects": split.train_subjects,
+                      "test_subjects": sorted({P[s.trial].trial.subject for s in split.test.get("crosssub", [])}),
+                      "results": results, "rows": table_rows(results)})
+    return {"folds": folds, "models": models, "loso": bool(args.loso), "dataset": args.dataset,
+            "preset": args.preset, "window_stride": args.stride, "wall_minutes": (time.time() - t0) / 60,
+            "train_config": train_config(args).to_dict(), "overrides": overrides}
+
+
+def _accepts(name: str, key: str) -> bool:
+    from dataclasses import fields
+
+    from exotraj.models.registry import CONFIGS
+
+    return key in {f.name for f in fields(CONFIGS[name])} and not (name == "fm" and key == "alpha")
+
+
+def loso_summary(res: dict) -> list[dict]:
+    """Mean and spread (std over folds) of the CrossSub metrics per (model, NFE)."""
+    acc: dict = {}
+    for fold in res["folds"]:
+        for r in fold["rows"]:
+            if "crosssub" not in r:
+                continue
+            key = (r["model"], r["nfe"])
+            acc.setdefault(key, []).append(r["crosssub"])
+    out = []
+    for (m, nfe), lst in acc.items():
+        row = {"model": m, "nfe": nfe, "folds": len(lst)}
+        for metric in ("ade", "r2_paper", "r2"):
+            for grp in ("angle", "velocity", "combined"):
+                for h in lst[0][metric][grp]:
+                    v = np.array([x[metric][grp][h] for x in lst])
+                    row[f"{metric}.{grp}.{h}"] = {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0}
+        out.append(row)
+    return out
+
+
+def cmd_compare(args) -> int:
+    res = run_compare(args, log=lambda s: print(s, file=sys.stderr, flush=True))
+    cmdline = "exotraj " + " ".join(sys.argv[1:]) if sys.argv and "exotraj" in sys.argv[0] else None
+    res["command"] = cmdline
+    parts = []
+    if res["loso"]:
+        summ = loso_summary(res)
+        res["loso_summary"] = summ
+        lines = ["| Method | NFE | folds | CrossSub ADE 20 (mean ± std) | CrossSub ADE 40 (mean ± std) | R²ₚ 40 % |",
+                 "|---|---|---|---|---|---|"]
+        for r in summ:
+            a20, a40, rp = r["ade.combined.20"], r.get("ade.combined.40", r["ade.combined.20"]), r.get(
+                "r2_paper.combined.40", r["r2_paper.combined.20"])
+            lines.append(f"| {r['model']} | {r['nfe'] or '—'} | {r['folds']} | {a20['mean']:.4f} ± {a20['std']:.4f} | "
+                         f"{a40['mean']:.4f} ± {a40['std']:.4f} | {100 * rp['mean']:.2f} ± {100 * rp['std']:.2f} |")
+        parts.append("\n".join(lines))
+    else:
+        rows = res["folds"][0]["rows"]
+        parts.append(markdown_table(rows))
+        parts.append("CrossSub by channel group:\n\n" + markdown_groups(rows))
+    text = "\n\n".join(parts)
+    print(text)
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(res, indent=1, default=str))
+    if args.markdown:
+        Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.markdown).write_text(text + "\n")
+    return 0
+
+
+# -- plot -----------------------------------------------------------------------------------------
+def cmd_plot(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from exotraj.data.channels import TARGET_CHANNELS
+    from exotraj.models.registry import load_predictor, read_payload
+
+    payload = read_payload(args.run_dir)
+    model = load_predictor(args.run_dir)
+    subj = args.trial.split("/")[0] if args.trial else None
+    P, _ = load_prepared(args.dataset, args.root, subjects=[subj] if subj else None, preprocess=payload.get("preprocess"))
+    keys = [p.trial.key for p in P]
+    if args.trial is None:
+        p = P[0]
+    elif args.trial in keys:
+        p = P[keys.index(args.trial)]
+    else:
+        raise ExotrajError(f"trial {args.trial!r} not found; trials: {', '.join(keys[:20])}{' ...' if len(keys) > 20 else ''}")
+    fs = p.trial.sample_rate_hz
+    T_o, T_p = model.obs_steps, model.pred_steps
+    s0 = max(T_o - 1, int(args.start * fs))
+    s1 = min(len(p) - T_p - 1, s0 + int(args.duration * fs))
+    if s1 <= s0:
+        raise ExotrajError(f"{p.trial.key}: too short for a {args.duration} s plot from {args.start} s")
+    ends = np.arange(s0, s1, args.every)
+    obs = np.stack([p.features[e - T_o + 1:e + 1] for e in ends])
+    pred = model.predict(obs, nfe=args.nfe)
+    t = np.arange(len(p)) / fs
+    fig, axes = plt.subplots(4, 1, figsize=(11, 9), sharex=True)
+    for j, ax in enumerate(axes):
+        sl = slice(s0, s1 + T_p)
+        ax.plot(t[sl], p.targets[sl, j], "k-", lw=1.2, label="true")
+        for i, e in enumerate(ends):
+            ax.plot(t[e + 1:e + 1 + T_p], pred[i, :, j], "-", color="tab:red", lw=1, alpha=0.8,
+                    label="predicted" if i == 0 else None)
+        ax.set_ylabel(TARGET_CHANNELS[j].replace("hip_flexion_", ""), fontsize=8)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle(f"{model.name} (nfe={args.nfe or model.nfe}) on {p.trial.key}: a {T_p}-step prediction every {args.every} steps")
+    fig.tight_layout()
+    Path(args.png).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.png, dpi=110)
+    plt.close(fig)
+    print(f"wrote {args.png}")
+    return 0
+
+
+# -- ablate ---------------------------------------------------------------------------------------
+def cmd_ablate_nfe(args) -> int:
+    nfes = _ints(args.nfe, "--nfe")
+    model, out = run_evaluate(args.run_dir, args.dataset, args.root, _csv(args.subjects), nfes, args.stride,
+                              0, args.max_windows)
+    if not model.is_flow:
+        raise ConfigError(f"{model.name} is not a flow model: NFE does not apply")
+    lines = ["| NFE | set | ADE 20 | ADE 40 | R²ₚ 40 % | latency median ms | p99 ms |", "|---|---|---|---|---|---|---|"]
+    for n in nfes:
+        for s, m in out["by_nfe"][str(n)].items():
+            if m.get("n_windows"):
+                lat = out["latency_ms"][str(n)]
+                lines.append(f"| {n} | {s} | {m['ade']['combined']['20']:.4f} | {m['ade']['combined']['40']:.4f} | "
+                             f"{100 * m['r2_paper']['combined']['40']:.2f} | {lat['median']:.2f} | {lat['p99']:.2f} |")
+    print("\n".join(lines))
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1))
+    return 0
+
+
+def cmd_ablate_obs(args) -> int:
+    from exotraj.data.splits import SplitConfig, make_split
+
+    steps = _ints(args.obs_steps_list, "--obs-steps")
+    train_subj, test_subj = _csv(args.train_subjects), _csv(args.test_subjects)
+    P, prep = load_prepared(args.dataset, args.root, args.features, (train_subj + test_subj) or None)
+    train_subj = train_subj or [s for s in _subjects_of(P) if s not in test_subj]
+    split = make_split(P, train_subj, test_subj or None, SplitConfig(seed=args.split_seed))
+    res = []
+    lines = ["| T_o | set | ADE 20 | ADE 40 | R²ₚ 40 % | latency ms | train min |", "|---|---|---|---|---|---|---|"]
+    for n in steps:
+        run_dir = Path(args.out) / f"obs{n}" if args.out else None
+        model, summ = fit_one(args.model, P, split, prep, args, run_dir, timing=_timing(n), overrides=_overrides(args.set))
+        ev = eval_sets(model, P, split.test, [model.nfe], args.stride, 0, args.max_windows)
+        res.append({"obs_steps": n, "train": {k: v for k, v in summ.items() if k != "history"}, **ev})
+        for s, m in ev["by_nfe"][str(model.nfe)].items():
+            if m.get("n_windows"):
+                lines.append(f"| {n} | {s} | {m['ade']['combined']['20']:.4f} | {m['ade']['combined']['40']:.4f} | "
+                             f"{100 * m['r2_paper']['combined']['40']:.2f} | {ev['latency_ms'][str(model.nfe)]['median']:.2f} | "
+                             f"{summ['train_minutes']:.1f} |")
+    print("\n".join(lines))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"model": args.model, "results": res}, indent=1))
+    return 0
+
+
+# -- registration ---------------------------------------------------------------------------------
+def register(sub) -> None:
+    from exotraj.models.registry import PREDICTORS
+
+    p = sub.add_parser("train", help="train a predictor")
+    p.add_argument("--model", required=True, choices=list(PREDICTORS))
+    add_data_args(p, train=True, test=True)
+    add_budget_args(p)
+    p.add_argument("--out", required=True, help="run folder (model.pt, train_log.json)")
+    p.add_argument("--resume", action="store_true", help="continue the run saved in --out")
+    p.set_defaults(func=cmd_train)
+
+    def eval_opts(q):
+        q.add_argument("--stride", type=int, default=10, help="test window stride (default 10)")
+        q.add_argument("--max-windows", type=int, default=None, help="cap on test windows per set (evenly spaced)")
+
+    p = sub.add_parser("evaluate", help="metrics and latency of a trained predictor")
+    p.add_argument("run_dir")
+    add_data_args(p, subjects=True)
+    p.add_argument("--nfe", default=None, help="comma-separated NFEs for flow models, e.g. 1,3,10")
+    p.add_argument("--uncertainty", type=int, default=0, metavar="K", help="also score K sampled trajectories")
+    p.add_argument("--json", default=None)
+    eval_opts(p)
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("compare", help="train and evaluate all predictors on one split (paper Table 2)")
+    add_data_args(p, train=True, test=True)
+    add_budget_args(p)
+    p.add_argument("--models", default=",".join(DEFAULT_MODELS))
+    p.add_argument("--fm-nfe", default="1,3,10")
+    p.add_argument("--fastfm-nfe", default="1")
+    p.add_argument("--loso", action="store_true", help="leave-one-subject-out folds: mean and spread")
+    p.add_argument("--uncertainty", type=int, default=0, metavar="K")
+    p.add_argument("--latency-n", type=int, default=200)
+    p.add_argument("--out", default=None, help="folder for the trained runs")
+    p.add_argument("--markdown", default=None)
+    p.add_argument("--json", default=None)
+    eval_opts(p)
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("plot-predictions", help="predicted vs true trajectories of one trial (PNG)")
+    p.add_argument("run_dir")
+    add_data_args(p)
+    p.add_argument("--trial", default=None, help="SUBJECT/NAME (default: the first trial)")
+    p.add_argument("--start", type=float, default=5.0, help="seconds")
+    p.add_argument("--duration", type=float, default=4.0, help="seconds")
+    p.add_argument("--every", type=int, default=40, help="steps between plotted predictions")
+    p.add_argument("--nfe", type=int, default=None)
+    p.add_argument("--png", required=True)
+    p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("ablate", help="ablations: nfe, obs-steps")
+    asub = p.add_subparsers(dest="ablation", metavar="ABLATION")
+    q = asub.add_parser("nfe", help="accuracy and latency of a flow model vs NFE")
+    q.add_argument("run_dir")
+    add_data_args(q, subjects=True)
+    q.add_argument("--nfe", default="1,3,10")
+    q.add_argument("--json", default=None)
+    eval_opts(q)
+    q.set_defaults(func=cmd_ablate_nfe)
+    q = asub.add_parser("obs-steps", help="train and evaluate at several observation lengths T_o")
+    q.add_argument("--model", default="fastfm", choices=list(PREDICTORS))
+    add_data_args(q, train=True, test=True)
+    add_budget_args(q)
+    q.add_argument("--obs-steps-list", "--lengths", dest="obs_steps_list", default="50,250,500")
+    q.add_argument("--out", default=None)
+    q.add_argument("--json", default=None)
+    eval_opts(q)
+    q.set_defaults(func=cmd_ablate_obs)
+    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])

@@ -1,0 +1,126 @@
+"""The Predictor interface: observation window -> trajectory ``[T_p, 4]``.
+
+Every predictor is a :class:`torch.nn.Module` carrying its :class:`~exotraj.timing.Timing`, its
+feature list, its typed config and its normalisation (as buffers, saved with the weights):
+
+- ``forward(obs_norm, noise=None)``: normalised in, normalised out, ``[B, T_o, F] -> [B, T_p, 4]``;
+  flow models integrate ``self.nfe`` Euler steps from ``x = noise`` (zeros if ``None``).
+  ONNX-exportable.
+- ``predict(obs, nfe=None, noise="zero"|"sample", k=1, generator=None)``: physical units,
+  numpy in and out, under ``torch.inference_mode``; ``[B, k, T_p, 4]`` when ``k > 1``.
+- ``loss(obs_norm, y_norm, generator=None) -> (loss, logs)``: the training objective (used by
+  :mod:`exotraj.models.train`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from exotraj.data.normalize import Normalizer
+from exotraj.errors import ConfigError, ExotrajError
+from exotraj.timing import Timing
+
+NOISE_MODES = ("zero", "sample")
+
+
+class Predictor(nn.Module):
+    name: str = "base"
+    is_flow: bool = False
+
+    def __init__(self, config, timing: Timing, feature_names: tuple[str, ...] | list[str], normalizer: Normalizer):
+        super().__init__()
+        self.config = config
+        self.timing = timing
+        self.feature_names = tuple(feature_names)
+        self.normalizer = normalizer
+        self.preset: str | None = None
+        self.nfe: int = 1
+        F = len(self.feature_names)
+        for key, n in (("feat_mean", F), ("feat_std", F), ("targ_mean", 4), ("targ_std", 4)):
+            v = np.asarray(getattr(normalizer, key), dtype=np.float32).reshape(-1)
+            if v.shape != (n,):
+                raise ConfigError(f"normalizer.{key} has {v.shape[0]} values, expected {n} "
+                                  f"({'features' if n == F else 'targets'})")
+            self.register_buffer(key, torch.from_numpy(v.copy()))
+
+    # -- sizes -------------------------------------------------------------------------------
+    @property
+    def n_features(self) -> int:
+        return len(self.feature_names)
+
+    @property
+    def obs_steps(self) -> int:
+        return self.timing.obs_steps
+
+    @property
+    def pred_steps(self) -> int:
+        return self.timing.pred_steps
+
+    def n_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+    # -- normalisation -----------------------------------------------------------------------
+    def normalize_obs(self, obs: Tensor) -> Tensor:
+        return (obs - self.feat_mean) / self.feat_std
+
+    def normalize_target(self, y: Tensor) -> Tensor:
+        return (y - self.targ_mean) / self.targ_std
+
+    def denormalize_target(self, y_norm: Tensor) -> Tensor:
+        return y_norm * self.targ_std + self.targ_mean
+
+    # -- interface ---------------------------------------------------------------------------
+    def forward(self, obs_norm: Tensor, noise: Tensor | None = None) -> Tensor:  # pragma: no cover
+        raise NotImplementedError
+
+    def loss(self, obs_norm: Tensor, y_norm: Tensor, generator: torch.Generator | None = None):
+        """Regression default: mean squared error in normalised label space."""
+        pred = self(obs_norm)
+        loss = (pred - y_norm).pow(2).mean()
+        return loss, {"mse": loss.detach()}
+
+    def _check_obs(self, obs) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.ndim == 2:
+            obs = obs[None]
+        want = (self.obs_steps, self.n_features)
+        if obs.ndim != 3 or obs.shape[1:] != want:
+            raise ExotrajError(f"{self.name}: observation must have shape [B, {want[0]}, {want[1]}] "
+                               f"(T_o, features), got {list(obs.shape)}")
+        return obs
+
+    def predict(self, obs: np.ndarray, nfe: int | None = None, noise: str = "zero", k: int = 1,
+                generator: torch.Generator | None = None) -> np.ndarray:
+        """Physical-unit trajectories ``[B, T_p, 4]`` (``[B, k, T_p, 4]`` when ``k > 1``)."""
+        if noise not in NOISE_MODES:
+            raise ConfigError(f"noise must be one of {NOISE_MODES}, got {noise!r}")
+        if k < 1:
+            raise ConfigError(f"k must be >= 1, got {k}")
+        if nfe is not None and (not isinstance(nfe, int) or nfe < 1):
+            raise ConfigError(f"nfe must be a positive integer, got {nfe!r}")
+        obs = self._check_obs(obs)
+        B = obs.shape[0]
+        dev = self.feat_mean.device
+        was_training = self.training
+        self.eval()
+        old_nfe = self.nfe
+        try:
+            if nfe is not None:
+                self.nfe = nfe
+            with torch.inference_mode():
+                x = self.normalize_obs(torch.from_numpy(obs).to(dev))
+                if k > 1:
+                    x = x.repeat_interleave(k, dim=0)
+                z = None
+                if self.is_flow and noise == "sample":
+                    z = torch.randn((x.shape[0], self.pred_steps, 4), generator=generator,
+                                    device="cpu").to(dev)
+                y = self.denormalize_target(self(x, z)).cpu().numpy()
+        finally:
+            self.nfe = old_nfe
+            self.train(was_training)
+        if k > 1:
+            y = y.reshape(B, k, self.pred_steps, 4)
+        return y

@@ -1,0 +1,133 @@
+"""Evaluation runner: metrics over test windows, batch-1 latency, and sampled-trajectory
+uncertainty against the actual error."""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+
+import numpy as np
+import torch
+
+from exotraj.data.windows import WindowSet
+from exotraj.models import metrics as M
+from exotraj.models.base import Predictor
+
+
+def cpu_name() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def hardware() -> str:
+    if torch.cuda.is_available():
+        return torch.cuda.get_device_name(0)
+    return f"{cpu_name()} ({torch.get_num_threads()} threads, {os.cpu_count()} cores)"
+
+
+def predict_rows(model: Predictor, ws: WindowSet, rows: np.ndarray, nfe: int | None = None, noise: str = "zero",
+                 k: int = 1, batch: int = 512, generator: torch.Generator | None = None):
+    """True ``[N, T_p, 4]`` and predicted trajectories (``[N, k, T_p, 4]`` when k > 1), physical units."""
+    ys, ps = [], []
+    step = max(1, batch // k)
+    for i in range(0, len(rows), step):
+        obs, tgt = ws.gather(rows[i:i + step])
+        ys.append(tgt)
+        ps.append(model.predict(obs, nfe=nfe, noise=noise, k=k, generator=generator))
+    if not ys:
+        shape = (0, model.pred_steps, 4)
+        return np.empty(shape, np.float32), np.empty(shape if k == 1 else (0, k) + shape[1:], np.float32)
+    return np.concatenate(ys), np.concatenate(ps)
+
+
+def evaluate_windows(model: Predictor, ws: WindowSet, nfe: int | None = None, noise: str = "zero",
+                     max_windows: int | None = None, seed: int = 0) -> dict:
+    rows = np.arange(len(ws))
+    if max_windows is not None and len(rows) > max_windows:
+        rows = np.unique(np.linspace(0, len(ws) - 1, max_windows).round().astype(np.int64))
+    g = torch.Generator().manual_seed(seed)
+    y, p = predict_rows(model, ws, rows, nfe=nfe, noise=noise, generator=g)
+    if len(y) == 0:
+        return {"n_windows": 0}
+    return M.all_metrics(y, p)
+
+
+def latency(model: Predictor, nfe: int | None = None, n: int = 200, warmup: int = 20, seed: int = 0) -> dict:
+    """Batch-1 latency of one ``forward`` (normalised obs -> trajectory) in ms, after warm-up."""
+    model.eval()
+    old = model.nfe
+    if nfe is not None:
+        model.nfe = nfe
+    g = torch.Generator().manual_seed(seed)
+    dev = model.feat_mean.device
+    obs = torch.randn((1, model.obs_steps, model.n_features), generator=g).to(dev)
+    times = []
+    try:
+        with torch.inference_mode():
+            for i in range(warmup + n):
+                t0 = time.perf_counter()
+                model(obs)
+                if dev.type == "cuda":
+                    torch.cuda.synchronize()
+                if i >= warmup:
+                    times.append((time.perf_counter() - t0) * 1e3)
+    finally:
+        model.nfe = old
+    a = np.asarray(times)
+    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)), "mean": float(a.mean()),
+            "n": n, "hardware": hardware()}
+
+
+def _corr(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    from scipy import stats
+
+    if len(a) < 3 or np.std(a) == 0 or np.std(b) == 0:
+        return float("nan"), float("nan")
+    return float(stats.pearsonr(a, b)[0]), float(stats.spearmanr(a, b)[0])
+
+
+def uncertainty(model: Predictor, ws: WindowSet, k: int = 16, nfe: int | None = None, max_windows: int = 2000,
+                seed: int = 0) -> dict:
+    """Spread of K sampled trajectories vs the actual error.
+
+    Per window and channel group: spread = mean over steps of the 2-norm of the per-step standard
+    deviation over the K samples; error = ADE of the sample mean. Reports Pearson and Spearman
+    correlations across windows, the per-step mean spread and error (and their correlation over
+    the horizon), and the coverage of the true value by mean +- 2 std per element.
+    """
+    if not model.is_flow:
+        return {"available": False, "why": f"{model.name} is deterministic"}
+    rows = np.arange(len(ws))
+    if len(rows) > max_windows:
+        rows = np.unique(np.linspace(0, len(ws) - 1, max_windows).round().astype(np.int64))
+    g = torch.Generator().manual_seed(seed)
+    y, s = predict_rows(model, ws, rows, nfe=nfe, noise="sample", k=k, generator=g)
+    _, z = predict_rows(model, ws, rows, nfe=nfe, noise="zero")
+    mean, std = s.mean(1), s.std(1)
+    out = {"available": True, "k": k, "nfe": nfe or model.nfe, "n_windows": int(len(rows)), "groups": {}}
+    for gname, ch in M.GROUPS.items():
+        ch = list(ch)
+        spread_step = np.linalg.norm(std[:, :, ch], axis=-1)  # [N, T_p]
+        err_step = np.linalg.norm(y[:, :, ch] - mean[:, :, ch], axis=-1)
+        err_zero = np.linalg.norm(y[:, :, ch] - z[:, :, ch], axis=-1).mean(1)
+        sp, er = spread_step.mean(1), err_step.mean(1)
+        pr, sr = _corr(sp, er)
+        pz, sz = _corr(sp, err_zero)
+        ps, _ = _corr(spread_step.mean(0), err_step.mean(0))
+        cover = float((np.abs(y[:, :, ch] - mean[:, :, ch]) <= 2 * std[:, :, ch]).mean())
+        out["groups"][gname] = {
+            "mean_spread": float(sp.mean()), "ade_sample_mean": float(er.mean()), "ade_zero_noise": float(err_zero.mean()),
+            "pearson_spread_error": pr, "spearman_spread_error": sr,
+            "pearson_spread_error_zero_noise": pz, "spearman_spread_error_zero_noise": sz,
+            "pearson_over_horizon": ps, "coverage_2std": cover,
+            "spread_per_step": spread_step.mean(0).round(5).tolist(),
+            "error_per_step": err_step.mean(0).round(5).tolist(),
+        }
+    return out

@@ -1,0 +1,134 @@
+"""The paper's encoder-decoder network (SPEC section 2) and the two flow predictors.
+
+Observation tokens (one per ``patch`` steps) by a shared MLP -> d_model, plus learned positions;
+t by a sinusoidal embedding + MLP, added to the encoder tokens (``t_in="encoder"``, paper Eq. 10)
+or to the decoder tokens (``t_in="decoder"``); a transformer encoder gives the condition c; the
+decoder embeds the noisy trajectory (T_p tokens) with positions, applies causal self-attention
+and cross-attention to c, and outputs v ``[T_p, 4]``.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from exotraj.models import flow
+from exotraj.models.base import Predictor
+from exotraj.models.configs import FlowConfig
+from exotraj.models.nets.layers import DecoderLayer, EncoderLayer, PatchEmbed, TimeEmbed, causal_mask
+
+
+class EncoderDecoderNet(nn.Module):
+    """``encode(obs, t) -> c``; ``decode(x, t, c) -> [B, T_p, 4]``.
+
+    ``t_in`` in {"encoder", "decoder", None}: where t enters (None: no t and no trajectory
+    input, the decoder runs on learned query tokens -- the transformer regressor).
+    """
+
+    def __init__(self, n_features: int, obs_steps: int, pred_steps: int, d_model: int, n_heads: int,
+                 enc_layers: int, dec_layers: int, d_ff: int, dropout: float, patch: int,
+                 t_in: str | None):
+        super().__init__()
+        self.t_in = t_in
+        self.pred_steps = pred_steps
+        self.embed = PatchEmbed(n_features, obs_steps, patch, d_model)
+        self.t_embed = TimeEmbed(d_model) if t_in else None
+        self.enc = nn.ModuleList(EncoderLayer(d_model, n_heads, d_ff, dropout) for _ in range(enc_layers))
+        self.enc_norm = nn.LayerNorm(d_model)
+        self.traj_in = nn.Linear(4, d_model) if t_in else None
+        self.dec_pos = nn.Parameter(torch.randn(1, pred_steps, d_model) * 0.02)
+        self.dec = nn.ModuleList(DecoderLayer(d_model, n_heads, d_ff, dropout) for _ in range(dec_layers))
+        self.out_norm = nn.LayerNorm(d_model)
+        self.out = nn.Linear(d_model, 4)
+        self.register_buffer("mask", causal_mask(pred_steps), persistent=False)
+
+    def encode(self, obs: Tensor, t: Tensor | None = None) -> Tensor:
+        h = self.embed(obs)
+        if self.t_in == "encoder":
+            h = h + self.t_embed(t)[:, None, :]
+        for layer in self.enc:
+            h = layer(h)
+        return self.enc_norm(h)
+
+    def decode(self, x: Tensor | None, t: Tensor | None, c: Tensor) -> Tensor:
+        if self.t_in is None:
+            h = self.dec_pos.expand(c.shape[0], -1, -1)
+            mask = None
+        else:
+            h = self.traj_in(x) + self.dec_pos
+            mask = self.mask
+            if self.t_in == "decoder":
+                h = h + self.t_embed(t)[:, None, :]
+        for layer in self.dec:
+            h = layer(h, c, mask)
+        return self.out(self.out_norm(h))
+
+
+class FlowPredictor(Predictor):
+    """Conditional flow matching over the trajectory; ``forward`` = Euler with ``self.nfe`` steps."""
+
+    is_flow = True
+
+    def __init__(self, config: FlowConfig, timing, feature_names, normalizer):
+        super().__init__(config, timing, feature_names, normalizer)
+        c = config
+        self.net = EncoderDecoderNet(self.n_features, timing.obs_steps, timing.pred_steps, c.d_model, c.n_heads,
+                                     c.enc_layers, c.dec_layers, c.d_ff, c.dropout, c.patch, c.t_in)
+        self.nfe = c.nfe
+
+    def velocity_fn(self, obs_norm: Tensor) -> flow.VelocityFn:
+        """The field ``v(x, t | c)`` for these observations (encoder cached when t is in the decoder)."""
+        if self.config.t_in == "decoder":
+            c = self.net.encode(obs_norm)
+            return lambda x, t: self.net.decode(x, t, c)
+        return lambda x, t: self.net.decode(x, t, self.net.encode(obs_norm, t))
+
+    def forward(self, obs_norm: Tensor, noise: Tensor | None = None) -> Tensor:
+        x = noise if noise is not None else obs_norm.new_zeros((obs_norm.shape[0], self.pred_steps, 4))
+        return flow.euler(self.velocity_fn(obs_norm), x, self.nfe)
+
+    def _v_pair(self, obs_norm: Tensor):
+        """Both loss evaluations in one batched pass (encoder once when t is in the decoder)."""
+        net = self.net
+
+        def v_pair(xt, t, x0, t0):
+            B = xt.shape[0]
+            if self.config.t_in == "decoder":
+                c = net.encode(obs_norm)
+                if t0 is None:
+                    return net.decode(xt, t, c), None
+                v = net.decode(torch.cat([xt, x0]), torch.cat([t, t0]), torch.cat([c, c]))
+            else:
+                if t0 is None:
+                    return net.decode(xt, t, net.encode(obs_norm, t)), None
+                tt = torch.cat([t, t0])
+                v = net.decode(torch.cat([xt, x0]), tt, net.encode(torch.cat([obs_norm, obs_norm]), tt))
+            return v[:B], v[B:]
+
+        return v_pair
+
+    def loss(self, obs_norm: Tensor, y_norm: Tensor, generator: torch.Generator | None = None):
+        B = y_norm.shape[0]
+        x = torch.randn(y_norm.shape, generator=generator, device=y_norm.device, dtype=y_norm.dtype)
+        t = flow.sample_t(B, generator, y_norm.device, self.config.t_loc, self.config.t_scale).to(y_norm.dtype)
+        loss, fm, os_ = flow.fastfm_loss(self._v_pair(obs_norm), x, y_norm, t, float(self.config.alpha))
+        return loss, {"fm": fm.detach(), "onestep": os_.detach()}
+
+
+class FastFMPredictor(FlowPredictor):
+    """One-step ("fast") conditional flow matching: FM loss + alpha * one-step loss; NFE 1 default."""
+
+    name = "fastfm"
+
+
+class FMPredictor(FlowPredictor):
+    """Plain conditional flow matching (alpha = 0), any NFE."""
+
+    name = "fm"
+
+    def __init__(self, config: FlowConfig, timing, feature_names, normalizer):
+        from exotraj.errors import ConfigError
+
+        if config.alpha != 0:
+            raise ConfigError(f"fm is plain flow matching (alpha = 0), got alpha = {config.alpha}; use fastfm")
+        super().__init__(config, timing, feature_names, normalizer)
