@@ -1,0 +1,145 @@
+"""``exotraj bench mpc`` and ``exotraj control-eval`` (issue 4).
+
+``bench`` is a parser with its own sub-commands; its subparsers object is this module's
+``BENCH_SUB`` (set by :func:`register`) and :func:`get_bench_subparsers` returns it, so another
+command module registered later (e.g. ``bench predictor``) adds to it with
+``get_bench_subparsers(sub).add_parser("predictor", ...)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+from exotraj.commands.common import add_dataset_args, load_from_args, write_json
+from exotraj.errors import ExotrajError
+
+BENCH_SUB: argparse._SubParsersAction | None = None
+
+
+def get_bench_subparsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """The ``bench`` sub-commands (created here if this module has not registered yet)."""
+    if BENCH_SUB is None:
+        _add_bench(sub)
+    return BENCH_SUB
+
+
+def _add_bench(sub) -> None:
+    global BENCH_SUB
+    b = sub.add_parser("bench", help="benchmarks (mpc; others add theirs)")
+    BENCH_SUB = b.add_subparsers(dest="bench_command", metavar="BENCH_COMMAND")
+    b.set_defaults(func=lambda a: (b.print_help(), 2)[1])
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    if BENCH_SUB is None:
+        _add_bench(sub)
+    m = BENCH_SUB.add_parser("mpc", help="fast MPC solver vs CasADi+IPOPT on a recorded trial, as on a wearer")
+    add_dataset_args(m, default="hipexo-kang")
+    m.set_defaults(root="../shared/datasets/hipexo-kang", subjects="AB01")
+    m.add_argument("--trial", type=int, default=0, help="index of the trial among the loaded ones (default 0)")
+    m.add_argument("--max-steps", type=int, default=None, help="ticks to run (default: the whole trial)")
+    m.add_argument("--warmup", type=int, default=50, help="first ticks left out of the timings (default 50)")
+    m.add_argument("--json", action="store_true", help="print one JSON object")
+    m.set_defaults(func=cmd_bench_mpc)
+
+    e = sub.add_parser("control-eval", help="comfort and robustness of MPC vs PD torques (paper Table 4)")
+    add_dataset_args(e, default="hipexo-kang")
+    e.add_argument("--predictor", default=None, metavar="RUN_DIR", help="references from a trained predictor "
+                   "(default: the true future)")
+    e.add_argument("--max-trials", type=int, default=None, help="use the first N trials only")
+    e.add_argument("--seed", type=int, default=0, help="disturbance seed (default 0)")
+    e.add_argument("--json", default=None, metavar="OUT", help="write the results as JSON ('-' = stdout)")
+    e.add_argument("--md", default=None, metavar="OUT.md", help="write the Markdown report")
+    e.add_argument("--plot", default=None, metavar="OUT.png", help="torque vs angle over gait cycles, MPC and PD")
+    e.set_defaults(func=cmd_control_eval)
+
+
+def _prepared(args):
+    from exotraj.data.preprocess import PreprocessConfig, prepare_trial
+
+    trials = load_from_args(args)
+    if not trials:
+        raise ExotrajError(f"no trials found for dataset {args.dataset} at {args.root} (subjects {args.subjects})")
+    return trials, PreprocessConfig(), prepare_trial
+
+
+def cmd_bench_mpc(args: argparse.Namespace) -> int:
+    from exotraj.evaluation.mpc_bench import bench_mpc
+
+    trials, cfg, prepare = _prepared(args)
+    if not 0 <= args.trial < len(trials):
+        raise ExotrajError(f"--trial {args.trial} out of range: {len(trials)} trials loaded")
+    tr = prepare(trials[args.trial], cfg)
+    res = bench_mpc(tr.targets, max_steps=args.max_steps, warmup=args.warmup, progress=not args.json)
+    res["trial"] = f"{tr.trial.subject}/{tr.trial.name}"
+    res["command"] = "exotraj " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    if args.json:
+        write_json(res, None)
+    else:
+        print(f"trial {res['trial']}, {res['steps']} ticks, machine {res['machine']['processor']} "
+              f"{res['machine']['node']} ({res['machine']['cpu_count']} CPUs)")
+        print(f"{'solver':8} {'median ms':>10} {'p99 ms':>8} {'max ms':>8}")
+        for k in ("fast", "ipopt"):
+            r = res[k]
+            print(f"{k:8} {r['median_ms']:10.4f} {r['p99_ms']:8.4f} {r['max_ms']:8.3f}")
+        print(f"speedup {res['speedup']:.1f}x, max |u_fast - u_ipopt| = {res['max_torque_dev_nm']:.2e} N m, "
+              f"bounds active on {100 * res['fast']['bounds_active_fraction']:.1f} % of ticks")
+    return 0
+
+
+def _predictor_reference_fn(run_dir: str, timing):
+    """Small hook: references from ``load_predictor(run_dir)``; see the module doc of control_eval."""
+    try:
+        from exotraj.models.registry import load_predictor
+    except ImportError as e:
+        raise ExotrajError("--predictor needs the trained-model support (exotraj.models), not available") from e
+    import numpy as np
+
+    pred = load_predictor(run_dir)
+    t = getattr(pred, "timing", timing)
+    n_ref = max(timing.horizon, timing.usage_steps) + 1
+
+    def reference_fn(trial) -> np.ndarray:
+        feats, targets = np.asarray(trial.features, dtype=np.float32), np.asarray(trial.targets)
+        T, To = len(targets), t.obs_steps
+        out = np.full((T, n_ref, 4), np.nan)
+        ends = np.arange(To - 1, T)
+        for i in range(0, len(ends), 256):
+            e = ends[i : i + 256]
+            obs = np.stack([feats[k - To + 1 : k + 1] for k in e])
+            y = np.asarray(pred.predict(obs))  # (B, T_p, 4): steps k+1 .. k+T_p
+            out[e, 0] = targets[e]  # row 0 = now: the measured state
+            out[e, 1:] = y[:, : n_ref - 1]
+        return out
+
+    return reference_fn
+
+
+def cmd_control_eval(args: argparse.Namespace) -> int:
+    from exotraj.evaluation.control_eval import evaluate_control
+    from exotraj.evaluation.control_eval import control_markdown, control_plot
+    from exotraj.timing import Timing
+
+    trials, cfg, prepare = _prepared(args)
+    if args.max_trials is not None:
+        trials = trials[: args.max_trials]
+    prepared = [prepare(t, cfg) for t in trials]
+    timing = Timing()
+    ref_fn = _predictor_reference_fn(args.predictor, timing) if args.predictor else None
+    res = evaluate_control(prepared, timing, reference_fn=ref_fn, seed=args.seed)
+    command = "exotraj " + " ".join(shlex.quote(a) for a in sys.argv[1:])
+    res["meta"]["command"] = command
+    md = control_markdown(res, command, plot=args.plot)
+    if args.json:
+        write_json(res, args.json)
+    if args.md:
+        from pathlib import Path
+
+        Path(args.md).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.md).write_text(md)
+    if args.plot:
+        control_plot(res, args.plot)
+    print(md)
+    return 0

@@ -1,0 +1,251 @@
+"""``exotraj control-eval``: comfort and robustness of MPC vs PD torques (paper Section 5.3,
+Table 4, Fig. 7 and appendix Table A2; SPEC section 5).
+
+Every controller runs as on a wearer (:func:`exotraj.control.replay.replay`): each tick starts
+from the recorded state and only u_0 is applied. References are the true future (default) or
+a predictor's output (``reference_fn``). Metrics are per gait cycle (cycles segmented from each
+hip's recorded angle), pooled over both hips and all trials, as mean and standard deviation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+from tqdm import tqdm
+
+from exotraj.control.config import MPCConfig, PDConfig
+from exotraj.control.controller import Controller, make_controller
+from exotraj.control.disturb import DISTURBANCES, disturb
+from exotraj.control.metrics import PROFILE_POINTS, cycle_metrics, robustness, segment_gait_cycles, smoothness_rms
+from exotraj.control.replay import future_windows, replay
+from exotraj.errors import DataError
+from exotraj.timing import Timing
+
+UV_RATIOS = (50.0, 20.0, 5.0)
+
+#: the paper's numbers, for side-by-side tables
+PAPER = {
+    "comfort": {"mpc": {"S_rms": 8.38, "T_shift": 0.02, "C_mpc": 0.95}, "pd": {"S_rms": 15.76, "T_shift": 0.09, "C_mpc": 0.88}},
+    "robustness": {("gauss", 0.1): (8.24, 0.95, 0.95), ("gauss", 0.2): (8.99, 0.95, 0.95),
+                   ("gauss", 0.5): (12.27, 0.94, 0.93), ("pulse", 0.5): (6.86, 0.95, 0.96),
+                   ("pulse", 1.0): (9.63, 0.94, 0.94), ("pulse", 2.0): (9.24, 0.95, 0.94),
+                   ("none", 0.0): (0.0, 0.95, 1.00)},
+    "uv_ratio": {50.0: (16.7, 0.90), 20.0: (8.2, 0.96), 5.0: (3.7, 0.97)},
+}
+
+
+@dataclass
+class _Pool:
+    """Per-cycle values pooled over joints and trials for one controller and condition."""
+
+    s_rms: list = field(default_factory=list)
+    t_shift: list = field(default_factory=list)
+    comfort: list = field(default_factory=list)
+    a_diff: list = field(default_factory=list)
+    r_mpc: list = field(default_factory=list)
+    profiles: list = field(default_factory=list)
+    angles: list = field(default_factory=list)
+    whole_srms: list = field(default_factory=list)
+
+
+def _ms(x) -> tuple[float, float]:
+    a = np.asarray(x, dtype=float)
+    return (float(a.mean()), float(a.std())) if a.size else (float("nan"), float("nan"))
+
+
+def _references(trial, n_ref: int, reference_fn) -> tuple[np.ndarray, np.ndarray]:
+    """(states, references) over the ticks that have a full reference."""
+    targets = np.asarray(trial.targets, dtype=float)
+    if reference_fn is None:
+        refs = future_windows(targets, n_ref)
+        return targets[: len(refs)], refs
+    refs = np.asarray(reference_fn(trial), dtype=float)
+    if refs.ndim != 3 or refs.shape[0] != len(targets) or refs.shape[1] < n_ref or refs.shape[2] != 4:
+        raise DataError(f"reference_fn must return (T={len(targets)}, >= {n_ref}, 4), got {refs.shape}")
+    ok = np.isfinite(refs[:, :n_ref]).all(axis=(1, 2))
+    if not ok.any():
+        raise DataError(f"{trial.trial.subject}/{trial.trial.name}: no tick has a full reference")
+    first, last = np.argmax(ok), len(ok) - np.argmax(ok[::-1])
+    return targets[first:last], refs[first:last, :n_ref]
+
+
+def _run(controller: Controller, states, refs, bar) -> np.ndarray:
+    return replay(controller, states, refs, progress=bar.update if bar is not None else None)
+
+
+def evaluate_control(trials: Sequence, timing: Timing | None = None, mpc_config: MPCConfig | None = None,
+                     pd_config: PDConfig | None = None, *,
+                     reference_fn: Callable[[object], np.ndarray] | None = None, seed: int = 0,
+                     ratios: Sequence[float] = UV_RATIOS, disturbances=DISTURBANCES,
+                     progress: bool = True) -> dict:
+    """Comfort, robustness and the U/V ablation over prepared trials (``.targets`` (T, 4))."""
+    timing = timing or Timing()
+    mpc_config = mpc_config or MPCConfig()
+    mpc = make_controller("mpc", timing, mpc_config)
+    pd = make_controller("pd", timing, pd_config)
+    n_ref = max(mpc.ref_steps, pd.ref_steps)
+    ablation = {r: (mpc if np.isclose(r, mpc_config.uv_ratio) else
+                    make_controller("mpc", timing, mpc_config.with_uv_ratio(r))) for r in ratios}
+    pools: dict[tuple, _Pool] = {}
+    prepared = [(tr, *_references(tr, n_ref, reference_fn)) for tr in trials]
+    n_runs = 2 * len(disturbances) + sum(1 for r, c in ablation.items() if c is not mpc)
+    total = sum(len(s) for _, s, _ in prepared) * n_runs
+    bar = tqdm(total=total, desc="control-eval", unit="tick", disable=not progress, mininterval=1.0)
+    n_cycles = 0
+    for ti, (trial, states, refs) in enumerate(prepared):
+        cycles = [segment_gait_cycles(states[:, j], timing.dt) for j in range(2)]
+        n_cycles += sum(len(c) for c in cycles)
+        clean = {"mpc": _run(mpc, states, refs, bar), "pd": _run(pd, states, refs, bar)}
+        base = {name: [cycle_metrics(states[:, j], u[:, j], cycles[j]) for j in range(2)] for name, u in clean.items()}
+        for name, ctl in (("mpc", mpc), ("pd", pd)):
+            for di, (kind, level) in enumerate(disturbances):
+                if kind == "none":
+                    u = clean[name]
+                else:
+                    u = _run(ctl, states, disturb(refs, kind, level, seed + 1000 * ti + di), bar)
+                pool = pools.setdefault((name, kind, level), _Pool())
+                pool.whole_srms.append(smoothness_rms(u))
+                for j in range(2):
+                    m = cycle_metrics(states[:, j], u[:, j], cycles[j])
+                    b = base[name][j]
+                    pool.s_rms += list(m.s_rms)
+                    pool.t_shift += list(m.t_shift)
+                    pool.comfort += list(m.comfort)
+                    pool.a_diff += list(np.linalg.norm(m.torque_profiles - b.torque_profiles, axis=1))
+                    pool.r_mpc += list(robustness(m.torque_profiles, b.torque_profiles, m.comfort, b.comfort))
+                    pool.profiles += list(m.torque_profiles)
+                    pool.angles += list(m.angle_profiles)
+        for r, ctl in ablation.items():
+            u = clean["mpc"] if ctl is mpc else _run(ctl, states, refs, bar)
+            pool = pools.setdefault(("uv", r), _Pool())
+            pool.whole_srms.append(smoothness_rms(u))
+            for j in range(2):
+                m = cycle_metrics(states[:, j], u[:, j], cycles[j])
+                pool.s_rms += list(m.s_rms)
+                pool.t_shift += list(m.t_shift)
+                pool.comfort += list(m.comfort)
+    bar.close()
+    if n_cycles == 0:
+        raise DataError("no gait cycles found in the trials (need walking with clear hip flexion peaks)")
+    return _summarise(pools, disturbances, ablation, mpc_config, timing, trials, seed, reference_fn is not None)
+
+
+def _summarise(pools, disturbances, ablation, mpc_config, timing, trials, seed, predicted) -> dict:
+    out: dict = {}
+    for name in ("mpc", "pd"):
+        clean = pools[(name, "none", 0.0)]
+        s, t, c = _ms(clean.s_rms), _ms(clean.t_shift), _ms(clean.comfort)
+        rob = []
+        for kind, level in disturbances:
+            p = pools[(name, kind, level)]
+            a, cm, rm = _ms(p.a_diff), _ms(p.comfort), _ms(p.r_mpc)
+            rob.append({"noise": kind, "level": level, "a_diff_l2": a[0], "a_diff_l2_std": a[1],
+                        "C_mpc": cm[0], "C_mpc_std": cm[1], "R_mpc": rm[0], "R_mpc_std": rm[1],
+                        "S_rms": _ms(p.s_rms)[0], "T_shift": _ms(p.t_shift)[0]})
+        out[name] = {"S_rms": s[0], "S_rms_std": s[1], "T_shift": t[0], "T_shift_std": t[1],
+                     "C_mpc": c[0], "C_mpc_std": c[1], "S_rms_whole_run": float(np.mean(clean.whole_srms)),
+                     "n_cycles": len(clean.s_rms), "robustness": rob,
+                     "profile_mean": np.mean(clean.profiles, axis=0).tolist(),
+                     "profile_std": np.std(clean.profiles, axis=0).tolist()}
+    ang = np.asarray(pools[("mpc", "none", 0.0)].angles)
+    out["angle_profile_mean"] = ang.mean(axis=0).tolist()
+    out["angle_profile_std"] = ang.std(axis=0).tolist()
+    g02 = pools.get(("mpc", "gauss", 0.2))
+    if g02 is not None:
+        out["mpc"]["profile_gauss_0.2_mean"] = np.mean(g02.profiles, axis=0).tolist()
+    out["uv_ratio"] = []
+    for r in ablation:
+        p = pools[("uv", r)]
+        out["uv_ratio"].append({"ratio": r, "R": mpc_config.Q[0] / r, "S_rms": _ms(p.s_rms)[0],
+                                "T_shift": _ms(p.t_shift)[0], "C_mpc": _ms(p.comfort)[0],
+                                "S_rms_whole_run": float(np.mean(p.whole_srms))})
+    out["meta"] = {"trials": [f"{t.trial.subject}/{t.trial.name}" for t in trials], "seed": seed,
+                   "reference": "predictor" if predicted else "true future (recorded targets shifted)",
+                   "profile_points": PROFILE_POINTS, "timing": timing.to_dict(), "mpc": mpc_config.to_dict()}
+    return out
+
+
+# --- report -----------------------------------------------------------------------------------
+def _verdict(ok: bool) -> str:
+    return "holds" if ok else "does NOT hold"
+
+
+def control_markdown(res: dict, command: str, plot: str | None = None) -> str:
+    """The Markdown report: comfort (PD vs MPC), Table 4 robustness, U/V ablation, paper side by side."""
+    m, p = res["mpc"], res["pd"]
+    L = [f"# Torque from trajectories: MPC vs PD, comfort and robustness", "",
+         f"Generated by: `{command}`", "",
+         f"References: {res['meta']['reference']}; {len(res['meta']['trials'])} trials, "
+         f"{m['n_cycles']} gait cycles (both hips pooled); disturbance seed {res['meta']['seed']}. "
+         "Each tick starts from the recorded state and applies u_0 only (as on a wearer). "
+         "Values are mean +- std over gait cycles.", "",
+         "## Comfort, clean reference (paper: MPC above PD)", "",
+         "| controller | S_rms | T_shift | C_mpc | S_rms (whole run) | paper S_rms / T_shift / C_mpc |",
+         "|---|---|---|---|---|---|"]
+    for name, d in (("MPC", m), ("PD", p)):
+        pp = PAPER["comfort"][name.lower()]
+        L.append(f"| {name} | {d['S_rms']:.4f} +- {d['S_rms_std']:.4f} | {d['T_shift']:.3f} +- {d['T_shift_std']:.3f} "
+                 f"| {d['C_mpc']:.3f} +- {d['C_mpc_std']:.3f} | {d['S_rms_whole_run']:.4f} "
+                 f"| {pp['S_rms']} / {pp['T_shift']} / {pp['C_mpc']} |")
+    L += ["", f"Claim C_mpc(MPC) > C_mpc(PD): {_verdict(m['C_mpc'] > p['C_mpc'])} "
+          f"({m['C_mpc']:.3f} vs {p['C_mpc']:.3f}).", "",
+          "## Robustness under disturbed references (paper Table 4)", "",
+          "| disturbance | MPC ‖a_d - a_p‖ | MPC C_mpc | MPC R_mpc | PD ‖a_d - a_p‖ | PD C_mpc | PD R_mpc | paper ‖·‖ / C / R |",
+          "|---|---|---|---|---|---|---|---|"]
+    for rm, rp in zip(m["robustness"], p["robustness"]):
+        key = (rm["noise"], float(rm["level"]))
+        label = {"gauss": f"N({rm['level']:g})", "pulse": f"P({rm['level']:g})", "none": "noise free"}[rm["noise"]]
+        pa = PAPER["robustness"].get(key)
+        pas = f"{pa[0]} / {pa[1]} / {pa[2]}" if pa else ""
+        L.append(f"| {label} | {rm['a_diff_l2']:.2f} +- {rm['a_diff_l2_std']:.2f} | {rm['C_mpc']:.3f} | "
+                 f"{rm['R_mpc']:.3f} +- {rm['R_mpc_std']:.3f} | {rp['a_diff_l2']:.2f} +- {rp['a_diff_l2_std']:.2f} | "
+                 f"{rp['C_mpc']:.3f} | {rp['R_mpc']:.3f} +- {rp['R_mpc_std']:.3f} | {pas} |")
+    worst = min(r["R_mpc"] for r in m["robustness"])
+    L += ["", f"Claim R_mpc >= 0.93 under every disturbance (MPC): {_verdict(worst >= 0.93)} (lowest {worst:.3f}).",
+          "", "## U/V ratio ablation (paper appendix Table A2), clean reference", "",
+          "| U/V (Q_angle / R) | R | S_rms | T_shift | C_mpc | paper S_rms / C_mpc |", "|---|---|---|---|---|---|"]
+    for u in res["uv_ratio"]:
+        pa = PAPER["uv_ratio"].get(float(u["ratio"]))
+        L.append(f"| {u['ratio']:g}:1 | {u['R']:.3g} | {u['S_rms']:.4f} | {u['T_shift']:.3f} | {u['C_mpc']:.3f} | "
+                 f"{f'{pa[0]} / {pa[1]}' if pa else ''} |")
+    if plot:
+        from pathlib import Path
+
+        L += ["", f"![torque and angle over the gait cycle]({Path(plot).name})"]
+    return "\n".join(L) + "\n"
+
+
+def control_plot(res: dict, path: str) -> None:
+    """Angle and torque (MPC, PD, MPC with N(0.2) noise) over the normalised gait cycle, and torque vs angle."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = np.linspace(0, 100, PROFILE_POINTS)
+    ya, ys = np.asarray(res["angle_profile_mean"]), np.asarray(res["angle_profile_std"])
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
+    ax[0].plot(x, ya, "k")
+    ax[0].fill_between(x, ya - ys, ya + ys, color="k", alpha=0.15)
+    ax[0].set(xlabel="gait cycle (%)", ylabel="hip angle (rad, flexion +)", title="reference angle")
+    for name, col in (("mpc", "C0"), ("pd", "C3")):
+        mu, sd = np.asarray(res[name]["profile_mean"]), np.asarray(res[name]["profile_std"])
+        ax[1].plot(x, mu, col, label=name.upper())
+        ax[1].fill_between(x, mu - sd, mu + sd, color=col, alpha=0.2)
+        ax[2].plot(ya, mu, col, label=name.upper())
+    g = res["mpc"].get("profile_gauss_0.2_mean")
+    if g is not None:
+        ax[1].plot(x, g, "C0--", label="MPC, N(0.2) reference noise")
+    ax[1].axhline(0, color="gray", lw=0.5)
+    ax[1].set(xlabel="gait cycle (%)", ylabel="torque (N m)", title="torque (mean +- std over cycles)")
+    ax[1].legend()
+    ax[2].set(xlabel="hip angle (rad)", ylabel="torque (N m)", title="torque vs angle over the cycle")
+    ax[2].legend()
+    fig.tight_layout()
+    from pathlib import Path
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

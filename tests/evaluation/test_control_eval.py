@@ -1,0 +1,94 @@
+"""control-eval and bench mpc logic on small synthetic gaits (real data: skipped when absent)."""
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from exotraj.evaluation.control_eval import control_markdown, control_plot, evaluate_control
+from exotraj.evaluation.mpc_bench import bench_mpc
+
+SHARED = Path(__file__).resolve().parents[2].parent / "shared"
+
+
+def _trial(T=900, period=1.1, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(T) * 0.005
+    w = 2 * np.pi / period
+    ph = np.array([0.0, np.pi])
+    y = 0.1 + 0.4 * np.cos(w * t[:, None] + ph) + 0.005 * rng.standard_normal((T, 2))
+    v = -0.4 * w * np.sin(w * t[:, None] + ph)
+    return SimpleNamespace(targets=np.c_[y, v], trial=SimpleNamespace(subject="S1", name=f"walk{seed}"))
+
+
+@pytest.fixture(scope="module")
+def result():
+    return evaluate_control([_trial()], progress=False, ratios=(20.0, 5.0),
+                            disturbances=(("gauss", 0.2), ("pulse", 1.0), ("none", 0.0)))
+
+
+def test_result_has_the_interface_fields(result):
+    for name in ("mpc", "pd"):
+        d = result[name]
+        for k in ("S_rms", "T_shift", "C_mpc", "robustness"):
+            assert k in d
+        kinds = {(r["noise"], r["level"]) for r in d["robustness"]}
+        assert kinds == {("gauss", 0.2), ("pulse", 1.0), ("none", 0.0)}
+        for r in d["robustness"]:
+            assert set(r) >= {"noise", "level", "a_diff_l2", "C_mpc", "R_mpc"}
+        clean = [r for r in d["robustness"] if r["noise"] == "none"][0]
+        assert clean["a_diff_l2"] == 0 and clean["R_mpc"] == pytest.approx(1.0)
+        assert 0 < d["C_mpc"] <= 1
+    json.dumps(result)  # JSON-serialisable
+    assert [u["ratio"] for u in result["uv_ratio"]] == [20.0, 5.0]
+
+
+def test_noise_moves_torque(result):
+    g = [r for r in result["mpc"]["robustness"] if r["noise"] == "gauss"][0]
+    assert g["a_diff_l2"] > 0 and g["R_mpc"] < 1
+
+
+def test_reference_fn_hook_is_used():
+    tr = _trial(seed=1)
+    def ref_fn(trial):  # the true future, with NaN where it is missing
+        T = len(trial.targets)
+        out = np.full((T, 21, 4), np.nan)
+        for t in range(T - 20):
+            out[t] = trial.targets[t : t + 21]
+        return out
+    a = evaluate_control([tr], progress=False, ratios=(20.0,), disturbances=(("none", 0.0),), reference_fn=ref_fn)
+    b = evaluate_control([tr], progress=False, ratios=(20.0,), disturbances=(("none", 0.0),))
+    assert a["mpc"]["C_mpc"] == pytest.approx(b["mpc"]["C_mpc"])
+    assert a["meta"]["reference"].startswith("predictor")
+
+
+def test_report_and_plot(result, tmp_path):
+    md = control_markdown(result, "exotraj control-eval --test", plot=str(tmp_path / "p.png"))
+    assert "exotraj control-eval --test" in md and "Table 4" in md and "U/V" in md
+    control_plot(result, str(tmp_path / "p.png"))
+    assert (tmp_path / "p.png").stat().st_size > 1000
+
+
+def test_bench_record_fields():
+    res = bench_mpc(_trial(T=120).targets, max_steps=60, warmup=5, progress=False)
+    for k in ("fast", "ipopt"):
+        assert set(res[k]) >= {"median_ms", "p99_ms", "max_ms"}
+    assert res["speedup"] > 0 and res["max_torque_dev_nm"] <= 1e-3
+    assert res["machine"]["cpu_count"] >= 1
+
+
+def test_real_recording_end_to_end():
+    root = SHARED / "datasets" / "hipexo-kang"
+    if not root.exists():
+        pytest.skip(f"shared hip-exo recordings not found at {root} (needs ../shared next to the repo)")
+    from exotraj.data.preprocess import PreprocessConfig, prepare_trial
+    from exotraj.data.readers import load_dataset
+
+    # one trial, shortened: the full runs are in docs/results/control.md
+    tr = prepare_trial(load_dataset("hipexo-kang", root, ["AB01"])[0], PreprocessConfig())
+    tr.targets = tr.targets[:1200]
+    res = evaluate_control([tr], progress=False, ratios=(20.0,), disturbances=(("gauss", 0.1), ("none", 0.0)))
+    assert res["mpc"]["n_cycles"] > 0
+    assert 0 < res["mpc"]["C_mpc"] <= 1 and 0 < res["pd"]["C_mpc"] <= 1
