@@ -117,3 +117,30 @@ def test_mpc_and_pd_run_coupled_and_metrics_are_finite():
         assert np.all(np.abs(r.u_exo) <= 15.0 + 1e-9)  # actuator bounds
     with pytest.raises(ExotrajError, match="unknown controller"):
         simulate(rec, "bangbang", TIMING, cfg)
+
+
+def test_model_predictor_sees_simulated_hips_and_recorded_imu():
+    from exotraj.data.channels import FEATURE_PRESETS
+    from exotraj.evaluation.cosim import model_predictor
+
+    names = FEATURE_PRESETS["kang-1imu"]  # hip angles, hip velocities, 6 pelvis IMU channels
+    seen = []
+
+    class Fake:
+        feature_names = names
+        timing = TIMING
+
+        def predict(self, obs):
+            seen.append(obs.copy())
+            last = obs[0, -1]
+            return np.repeat(np.r_[last[:2], last[2:4]][None, None], TIMING.pred_steps, axis=1)
+
+    rec = gait(1.5)  # 300 ticks > T_o = 250
+    feats = np.tile(np.arange(len(names), dtype=np.float32) + 100.0, (len(rec), 1))
+    r = simulate(rec, "pd", TIMING, CosimConfig(plant="interaction", seed=1),
+                 predictor=model_predictor(Fake(), feats, names), predictor_name="model")
+    assert r.predictor == "model" and seen
+    obs = seen[-1][0]
+    assert obs.shape == (TIMING.obs_steps, len(names))
+    np.testing.assert_array_equal(obs[:, 4:], feats[: TIMING.obs_steps, 4:])  # IMU from the recording
+    assert np.all(np.abs(obs[-1, :4]) < 50)  # hips from the simulated sensors, not the recording's 100+
