@@ -226,8 +226,7 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
         history = list(ts.get("history", []))
         rng.bit_generator.state = ts["np_rng"]
         gen.set_state(ts["torch_rng"])
-        if ts.get("done"):
-            log(f"resume: run already finished at step {step}")
+        log(f"resume: continuing from step {step} ({elapsed / 60:.1f} min trained, best val {best_val:.4f})")
     def train_state(done: bool) -> dict:
         return {"model_state": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
                 "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "step": step,
@@ -254,8 +253,7 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
     stopped = "max_steps"
     t_start = time.perf_counter() - elapsed
     run_loss, run_n, n_windows, t_loop = 0.0, 0, 0, time.perf_counter()
-    done_already = resume and ts.get("done")
-    while step < cfg.max_steps and not done_already:
+    while step < cfg.max_steps:
         rows = shard[rng.integers(0, len(shard), size=cfg.batch_size)]
         obs, tgt = train_ws.gather(rows)
         augment_offsets(obs, tgt, pairs, cfg.offset_aug_rad, rng)
