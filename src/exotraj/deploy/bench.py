@@ -185,8 +185,10 @@ def tune_session(onnx_path: str | Path, iters: int = 1000, warmup: int = 100, ro
     over ``rounds`` so that background load hits every configuration alike."""
     from exotraj.deploy.ort_backend import OnnxPredictor
 
-    configs = [dict(intra_op_threads=t, allow_spinning=s, use_iobinding=b)
+    configs = [dict(intra_op_threads=t, allow_spinning=s, use_iobinding=b, batch1_override=True)
                for t in (1, 2) for s in (False, True) for b in (False, True)]
+    configs += [dict(intra_op_threads=1, allow_spinning=False, use_iobinding=b, batch1_override=False)
+                for b in (False, True)]
     preds = [OnnxPredictor(onnx_path, **c) for c in configs]
     rng = np.random.default_rng(0)
     obs = rng.standard_normal((1, preds[0].obs_steps, preds[0].n_features)).astype(np.float32)
@@ -201,5 +203,6 @@ def tune_session(onnx_path: str | Path, iters: int = 1000, warmup: int = 100, ro
         rows.append(r)
         if log:
             log(f"threads={c['intra_op_threads']} spinning={int(c['allow_spinning'])} iobinding={int(c['use_iobinding'])}"
+                f" batch1_override={int(c['batch1_override'])}"
                 f"  median {r['median_ms']:.3f} ms  p99 {r['p99_ms']:.3f} ms")
     return rows

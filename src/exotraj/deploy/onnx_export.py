@@ -18,7 +18,8 @@ Metadata (``model.metadata_props``, all strings, JSON where structured): ``exotr
 ``"exotraj-predictor-onnx"``, ``exotraj_format_version``, ``exotraj_version``, ``model``,
 ``preset``, ``nfe``, ``is_flow``, ``feature_names`` (JSON list, in input order), ``n_features``,
 ``obs_steps`` (T_o), ``pred_steps`` (T_p), ``dt``, ``timing`` (JSON), ``config`` (JSON),
-``normalizer`` (JSON, informative: normalisation is already in the graph), ``opset``,
+``normalizer`` (JSON, informative: normalisation is already in the graph), ``preprocess``
+(JSON PreprocessConfig of the run, or null), ``opset``,
 ``inputs`` / ``outputs`` (JSON lists of names), ``noise_space`` and ``git_commit``.
 
 Exporter: the TorchScript-based ``torch.onnx.export(..., dynamo=False)``. Measured here (torch
@@ -84,7 +85,7 @@ def _resolve_nfe(predictor, nfe: int | None) -> int:
     return int(nfe)
 
 
-def build_metadata(predictor, nfe: int, opset: int, inputs: list[str]) -> dict[str, str]:
+def build_metadata(predictor, nfe: int, opset: int, inputs: list[str], preprocess: dict | None = None) -> dict[str, str]:
     import exotraj
 
     try:
@@ -113,16 +114,19 @@ def build_metadata(predictor, nfe: int, opset: int, inputs: list[str]) -> dict[s
         "opset": str(opset),
         "inputs": json.dumps(inputs),
         "outputs": json.dumps([OUTPUT]),
+        "preprocess": json.dumps(preprocess),
         "noise_space": "normalised label space, N(0, I); zeros = deterministic" if predictor.is_flow else "none",
         "git_commit": str(commit),
     }
 
 
 def export_onnx(predictor, path: str | Path, opset: int = 17, nfe: int | None = None,
-                exporter: str = "torchscript") -> Path:
+                exporter: str = "torchscript", preprocess: dict | None = None) -> Path:
     """Write ``path``: one ONNX graph, physical observation window -> physical trajectory.
 
     ``nfe``: Euler steps baked into the graph (flow models; default the model's ``nfe``).
+    ``preprocess``: the run's PreprocessConfig dict (default ``predictor.preprocess`` if set),
+    stored in the metadata so that the runtime prepares its inputs as in training.
     Returns the path. Raises :class:`ExotrajError` when export fails.
     """
     torch = _torch()
@@ -178,7 +182,11 @@ def export_onnx(predictor, path: str | Path, opset: int = 17, nfe: int | None = 
         graph_inputs = [i.name for i in model.graph.input]
         if graph_inputs != inputs:
             raise ExotrajError(f"{path}: exported graph has inputs {graph_inputs}, expected {inputs}")
-        meta = build_metadata(predictor, steps, real_opset, inputs)
+        if preprocess is None:
+            preprocess = getattr(predictor, "preprocess", None)
+            if preprocess is not None and hasattr(preprocess, "to_dict"):
+                preprocess = preprocess.to_dict()
+        meta = build_metadata(predictor, steps, real_opset, inputs, preprocess)
         del model.metadata_props[:]
         for k, v in meta.items():
             p = model.metadata_props.add()

@@ -39,7 +39,7 @@ from exotraj.timing import Timing
 NOISE_MODES = ("zero", "sample")
 
 #: batch-1 latency defaults, chosen by measurement (module docstring, docs/deploy.md)
-DEFAULT_SESSION = dict(intra_op_threads=1, allow_spinning=False, use_iobinding=True)
+DEFAULT_SESSION = dict(intra_op_threads=1, allow_spinning=False, use_iobinding=True, batch1_override=True)
 
 
 def session_options(intra_op_threads: int | None = 1, allow_spinning: bool = False, profile: str | None = None):
@@ -79,8 +79,12 @@ def _json(meta: dict, key: str, path):
         raise ExotrajError(f"{path}: exotraj ONNX metadata {key!r} is not valid JSON") from None
 
 
-def _dims(node) -> list:
-    return [d if isinstance(d, int) else None for d in node.shape]
+def _proto_dims(value_info) -> list:
+    """Static dims of a graph input/output (None for symbolic or unknown)."""
+    t = value_info.type.tensor_type
+    if not t.HasField("shape"):
+        return []
+    return [d.dim_value if d.HasField("dim_value") else None for d in t.shape.dim]
 
 
 class OnnxPredictor:
@@ -90,7 +94,8 @@ class OnnxPredictor:
                  expect_obs_steps: int | None = None, expect_pred_steps: int | None = None,
                  expect_timing: Timing | None = None, intra_op_threads: int | None = DEFAULT_SESSION["intra_op_threads"],
                  allow_spinning: bool = DEFAULT_SESSION["allow_spinning"],
-                 use_iobinding: bool = DEFAULT_SESSION["use_iobinding"], profile: str | None = None):
+                 use_iobinding: bool = DEFAULT_SESSION["use_iobinding"],
+                 batch1_override: bool = DEFAULT_SESSION["batch1_override"], profile: str | None = None):
         from exotraj.deploy.onnx_export import INPUT_NOISE, INPUT_OBS, ONNX_FORMAT, ONNX_FORMAT_VERSION, OUTPUT
 
         self.path = Path(path)
@@ -122,6 +127,7 @@ class OnnxPredictor:
         self.feature_names = tuple(_json(meta, "feature_names", p))
         self.config = _json(meta, "config", p)
         self.opset = _int(meta, "opset", p)
+        self.preprocess = json.loads(meta["preprocess"]) if meta.get("preprocess") else None  # runtime: preprocess_of
         try:
             self.timing = Timing.from_dict(_json(meta, "timing", p))
         except ExotrajError:
@@ -136,31 +142,32 @@ class OnnxPredictor:
                                f"({self.timing.obs_steps}, {self.timing.pred_steps})")
         self._check_expectations(expect_feature_names, expect_n_features, expect_obs_steps, expect_pred_steps,
                                  expect_timing)
-        try:
-            self.session = ort.InferenceSession(proto.SerializeToString(),
-                                                session_options(intra_op_threads, allow_spinning, profile),
-                                                providers=["CPUExecutionProvider"])
-        except Exception as e:
-            raise ExotrajError(f"{p}: ONNX Runtime cannot load this graph ({type(e).__name__}: {str(e)[:200]})") from None
-        del proto
-        ins = {i.name: i for i in self.session.get_inputs()}
+        graph_in = {i.name: i for i in proto.graph.input}
+        graph_out = list(proto.graph.output)
         want_in = [INPUT_OBS, INPUT_NOISE] if self.is_flow else [INPUT_OBS]
-        if sorted(ins) != sorted(want_in):
-            raise ExotrajError(f"{p}: graph inputs {sorted(ins)} do not match an exotraj "
+        if sorted(graph_in) != sorted(want_in):
+            raise ExotrajError(f"{p}: graph inputs {sorted(graph_in)} do not match an exotraj "
                                f"{'flow' if self.is_flow else 'regressor'} export ({want_in})")
-        outs = self.session.get_outputs()
-        if len(outs) != 1 or outs[0].name != OUTPUT:
-            raise ExotrajError(f"{p}: graph outputs {[o.name for o in outs]}, expected [{OUTPUT!r}]")
-        for node, want in ((ins[INPUT_OBS], [None, T_o, F]), (outs[0], [None, T_p, 4]),
-                           *(((ins[INPUT_NOISE], [None, T_p, 4]),) if self.is_flow else ())):
-            got = _dims(node)
+        if len(graph_out) != 1 or graph_out[0].name != OUTPUT:
+            raise ExotrajError(f"{p}: graph outputs {[o.name for o in graph_out]}, expected [{OUTPUT!r}]")
+        for node, want in ((graph_in[INPUT_OBS], [None, T_o, F]), (graph_out[0], [None, T_p, 4]),
+                           *(((graph_in[INPUT_NOISE], [None, T_p, 4]),) if self.is_flow else ())):
+            got = _proto_dims(node)
             if len(got) != 3 or any(w is not None and g is not None and g != w for g, w in zip(got, want)):
-                raise ExotrajError(f"{p}: graph {node.name!r} has shape {node.shape}, but its metadata says "
+                raise ExotrajError(f"{p}: graph {node.name!r} has shape {got}, but its metadata says "
                                    f"[batch, {want[1]}, {want[2]}]")
+        self._bytes = proto.SerializeToString()
+        del proto
+        self._opts = dict(intra_op_threads=intra_op_threads, allow_spinning=bool(allow_spinning), profile=profile)
+        self._session = None
+        # batch-1 session: the free 'batch' dimension fixed to 1, so ORT folds every shape
+        # computation at load time (289 -> 185 nodes for the cpu fastfm; module docstring)
+        self.batch1_override = bool(batch1_override)
+        self.session1 = self._make_session(1 if self.batch1_override else None)
         self._in_obs, self._in_noise, self._out = INPUT_OBS, INPUT_NOISE, OUTPUT
         self.use_iobinding = bool(use_iobinding)
         self.session_config = dict(intra_op_threads=intra_op_threads, allow_spinning=bool(allow_spinning),
-                                   use_iobinding=self.use_iobinding)
+                                   use_iobinding=self.use_iobinding, batch1_override=self.batch1_override)
         # pre-allocated batch-1 buffers (and, with iobinding, pre-bound OrtValues over them)
         self._obs1 = np.zeros((1, T_o, F), dtype=np.float32)
         self._noise1 = np.zeros((1, T_p, 4), dtype=np.float32)
@@ -171,7 +178,7 @@ class OnnxPredictor:
         self._outnames = [OUTPUT]
         self._io = None
         if self.use_iobinding:
-            self._io = self.session.io_binding()
+            self._io = self.session1.io_binding()
             self._ov = {k: ort.OrtValue.ortvalue_from_numpy(v) for k, v in self._feed1.items()}
             self._ov_out = ort.OrtValue.ortvalue_from_numpy(self._out1)
             for k, v in self._ov.items():
@@ -243,9 +250,9 @@ class OnnxPredictor:
             else:
                 np.copyto(self._noise1, noise1.reshape(self._noise1.shape), casting="same_kind")
         if self._io is not None:
-            self.session.run_with_iobinding(self._io)
+            self.session1.run_with_iobinding(self._io)
             return self._out1
-        return self.session.run(self._outnames, self._feed1)[0]
+        return self.session1.run(self._outnames, self._feed1)[0]
 
     def run_raw(self, obs: np.ndarray, noise: np.ndarray | None = None) -> np.ndarray:
         """Any batch: physical ``obs`` ``[B, T_o, F]``, normalised ``noise`` ``[B, T_p, 4]`` or None (zeros)."""
@@ -293,9 +300,28 @@ class OnnxPredictor:
 
     __call__ = predict
 
+    def _make_session(self, batch: int | None):
+        import onnxruntime as ort
+
+        so = session_options(**self._opts)
+        if batch is not None:
+            so.add_free_dimension_override_by_name("batch", int(batch))
+        try:
+            return ort.InferenceSession(self._bytes, so, providers=["CPUExecutionProvider"])
+        except Exception as e:
+            raise ExotrajError(f"{self.path}: ONNX Runtime cannot load this graph "
+                               f"({type(e).__name__}: {str(e)[:200]})") from None
+
+    @property
+    def session(self):
+        """The any-batch session (created on first use; batch 1 runs on ``session1``)."""
+        if self._session is None:
+            self._session = self.session1 if not self.batch1_override else self._make_session(None)
+        return self._session
+
     def end_profiling(self) -> str:
-        """Stop ORT profiling (``profile=`` given) and return the JSON trace's path."""
-        return self.session.end_profiling()
+        """Stop ORT profiling of the batch-1 session (``profile=`` given); the JSON trace's path."""
+        return self.session1.end_profiling()
 
     def __repr__(self) -> str:
         return (f"OnnxPredictor({str(self.path)!r}, model={self.name}, preset={self.preset}, nfe={self.nfe}, "
@@ -322,7 +348,12 @@ def load_backend(path: str | Path, backend: str = "torch", **expect):
                                "use --backend onnx")
         from exotraj.models.registry import load_predictor
 
-        model = load_predictor(p.parent if p.name == "model.pt" else p)
+        from exotraj.models.registry import read_payload
+
+        rd = p.parent if p.name == "model.pt" else p
+        model = load_predictor(rd)
+        if getattr(model, "preprocess", None) is None:
+            model.preprocess = read_payload(rd).get("preprocess")  # for runtime.inference.preprocess_of
         _check_torch_expectations(model, p, **expect)
         return model
     if backend != "onnx":
@@ -345,8 +376,10 @@ def ensure_onnx(run_dir: str | Path, onnx_path: str | Path | None = None, nfe: i
 
     run_dir = Path(run_dir)
     onnx_path = Path(onnx_path) if onnx_path else run_dir / "model.onnx"
+    from exotraj.models.registry import read_payload
+
     model = load_predictor(run_dir)
-    export_onnx(model, onnx_path, nfe=nfe)
+    export_onnx(model, onnx_path, nfe=nfe, preprocess=read_payload(run_dir).get("preprocess"))
     rng = np.random.default_rng(0)
     w = (rng.standard_normal((8, model.obs_steps, model.n_features)) * model.normalizer.feat_std
          + model.normalizer.feat_mean).astype(np.float32)

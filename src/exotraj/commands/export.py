@@ -1,0 +1,129 @@
+"""``exotraj export RUN_DIR --onnx OUT.onnx`` and ``exotraj bench predictor RUN_DIR ... [--json]`` (issue 6)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from exotraj.commands.common import subject_list
+from exotraj.data.readers import reader_names
+from exotraj.errors import ExotrajError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("export", help="export a trained predictor to ONNX (physical units in and out) and verify it")
+    p.add_argument("run_dir", help="run folder holding model.pt")
+    p.add_argument("--onnx", required=True, metavar="OUT.onnx", help="ONNX file to write")
+    p.add_argument("--nfe", type=int, default=None,
+                   help="Euler steps baked into the graph (flow models; default the model's own)")
+    p.add_argument("--opset", type=int, default=17, help="ONNX opset (default 17)")
+    p.add_argument("--verify-dataset", "--dataset", dest="dataset", default="synthetic", choices=reader_names(),
+                   help="dataset whose real windows the parity check runs on (default synthetic; "
+                        "e.g. hipexo-kang with --root)")
+    p.add_argument("--root", default=None, help="dataset folder, e.g. ../shared/datasets/hipexo-kang")
+    p.add_argument("--subjects", default=None, help="comma-separated subject ids (default: all; synthetic: S01)")
+    p.add_argument("--verify-windows", type=int, default=256, help="windows for the parity check (default 256)")
+    p.add_argument("--no-verify", action="store_true", help="skip the PyTorch vs ONNX Runtime check")
+    p.set_defaults(func=cmd_export)
+
+    from exotraj.commands import control as _c
+
+    get = getattr(_c, "get_bench_subparsers", None)
+    bench_sub = get(sub) if get else getattr(_c, "BENCH_SUB", None)
+    if bench_sub is None:
+        b = sub.add_parser("bench", help="benchmarks")
+        bench_sub = b.add_subparsers(dest="bench_command", metavar="BENCH_COMMAND")
+        _c.BENCH_SUB = bench_sub
+    q = bench_sub.add_parser("predictor", help="batch-1 latency: torch eager, torch inference mode, ONNX Runtime "
+                                                "(NFE 1, 3, 10 for flow models)")
+    q.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
+    q.add_argument("--json", action="store_true", help="print a JSON list (the Markdown table goes to stderr)")
+    q.add_argument("--nfe", default="1,3,10", help="NFEs for flow models (default 1,3,10)")
+    q.add_argument("--runtimes", default="torch,torch_inference,onnx", help="comma-separated (default all three)")
+    q.add_argument("--iters", type=int, default=300, help="timed calls per configuration (default 300)")
+    q.add_argument("--warmup", type=int, default=30, help="untimed warm-up calls (default 30)")
+    q.add_argument("--out", default=None, help="also write the JSON list to this file")
+    q.set_defaults(func=cmd_bench_predictor)
+
+
+def verify_windows(model, dataset: str, root, subjects, n: int, preprocess: dict | None) -> np.ndarray:
+    """Up to ``n`` real windows, evenly spread over the dataset, prepared as the run was."""
+    from exotraj.data.preprocess import PreprocessConfig, prepare_all
+    from exotraj.data.readers import load_dataset
+    from exotraj.data.windows import Segment, WindowSet
+
+    cfg = PreprocessConfig.from_dict(preprocess) if preprocess else PreprocessConfig(features=tuple(model.feature_names))
+    if tuple(cfg.feature_names) != tuple(model.feature_names):
+        cfg = PreprocessConfig.from_dict(dict(cfg.to_dict(), features=list(model.feature_names)))
+    if subjects is None and dataset == "synthetic":
+        subjects = ["S01"]
+    trials = load_dataset(dataset, root, subjects)
+    missing = [c for c in model.feature_names if c not in trials[0].channels]
+    if missing:
+        raise ExotrajError(f"dataset {dataset!r} lacks the model's features {missing}; verify on another "
+                           "(--verify-dataset, --root)")
+    P = prepare_all(trials, cfg)
+    ws = WindowSet(P, [Segment(i, 0, len(x)) for i, x in enumerate(P)], model.timing)
+    if len(ws) == 0:
+        raise ExotrajError(f"dataset {dataset!r}: no window of T_o + T_p steps for verification")
+    rows = np.unique(np.linspace(0, len(ws) - 1, min(n, len(ws))).round().astype(np.int64))
+    return ws.gather(rows)[0]
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from exotraj.deploy.onnx_export import export_onnx, verify_onnx
+    from exotraj.models.registry import load_predictor, read_payload
+
+    model = load_predictor(args.run_dir)
+    prep = read_payload(args.run_dir).get("preprocess")
+    path = export_onnx(model, args.onnx, opset=args.opset, nfe=args.nfe, preprocess=prep)
+    from exotraj.deploy.onnx_export import read_metadata
+
+    meta = read_metadata(path)
+    print(f"exported {model.name} ({model.preset}, nfe={meta['nfe']}, opset {meta['opset']}, "
+          f"{model.n_features} features, T_o={model.obs_steps}, T_p={model.pred_steps}) -> {path}")
+    if args.no_verify:
+        return 0
+    w = verify_windows(model, args.dataset, args.root, subject_list(args.subjects), args.verify_windows, prep)
+    try:
+        res = verify_onnx(model, path, w)
+    except ExotrajError as e:
+        print(f"verify: FAILED: {e}", file=sys.stderr)
+        return 1
+    print(f"verify: PyTorch vs ONNX Runtime on {res['n_windows']} {args.dataset} windows (noise zeros): "
+          f"max |diff| {res['max_abs_diff']:.3g} (angle {res['max_abs_diff_angle']:.3g} rad, velocity "
+          f"{res['max_abs_diff_velocity']:.3g} rad/s) <= {res['tol']:g}: ok")
+    return 0
+
+
+def cmd_bench_predictor(args: argparse.Namespace) -> int:
+    from exotraj.deploy.bench import RUNTIMES, bench_run_dirs, markdown_table
+
+    try:
+        nfes = [int(x) for x in args.nfe.split(",") if x.strip()]
+    except ValueError:
+        raise ExotrajError(f"--nfe must be comma-separated integers, got {args.nfe!r}") from None
+    if not nfes or min(nfes) < 1:
+        raise ExotrajError(f"--nfe must list positive integers, got {args.nfe!r}")
+    runtimes = [r.strip() for r in args.runtimes.split(",") if r.strip()]
+    bad = [r for r in runtimes if r not in RUNTIMES]
+    if bad:
+        raise ExotrajError(f"unknown runtime(s) {bad}; known: {', '.join(RUNTIMES)}")
+    if args.iters < 10 or args.warmup < 0:
+        raise ExotrajError("--iters must be >= 10 and --warmup >= 0")
+    log = (lambda s: print(s, file=sys.stderr)) if args.json else None
+    rows = bench_run_dirs(args.run_dirs, nfes, runtimes, args.iters, args.warmup, log=log)
+    if args.out:
+        from pathlib import Path
+
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(rows, indent=2) + "\n")
+    if args.json:
+        print(markdown_table(rows), file=sys.stderr)
+        print(json.dumps(rows, indent=2))
+    else:
+        print(markdown_table(rows))
+    return 0
