@@ -175,10 +175,20 @@ def test_manifest_errors(tmp_path):
 
 
 def test_outcomes_command(tmp_path, capsys):
-    from exotraj.cli import main
+    import argparse
+
+    from exotraj.commands import report
+
+    parser = argparse.ArgumentParser()
+    report.register(parser.add_subparsers())  # only this module's commands: independent of the others
+
+    def run(argv):
+        args = parser.parse_args(argv)
+        return args.func(args)
 
     man = _manifest(tmp_path, {("S1", "assist_off"): (1100.0, 110.0, 0.06), ("S1", "assist_on"): (880.0, 99.0, 0.045)})
-    assert main(["outcomes", "--manifest", str(man), "--json", str(tmp_path / "o.json"),
-                 "--md", str(tmp_path / "o.md")]) == 0
+    assert run(["outcomes", "--manifest", str(man), "--json", str(tmp_path / "o.json"),
+                "--md", str(tmp_path / "o.md")]) == 0
     assert "-20.0" in capsys.readouterr().out and (tmp_path / "o.json").is_file()
-    assert main(["outcomes", "--manifest", str(tmp_path / "nope.csv")]) == 2
+    with pytest.raises(ExotrajError, match="manifest file not found"):
+        run(["outcomes", "--manifest", str(tmp_path / "nope.csv")])

@@ -24,9 +24,9 @@ plant) plus a feedback on its own proprioception (true state, no sensor noise) d
 
     u_human = ID(y_rec) + LPF( Kp (y_rec - y) + Kd (y_rec' - y') )(t - delay) + B_i (y_rec' - y')
 
-With ``kp``/``kd`` left ``None`` they are set from the plant: ``Kp = |Z(j w_c)|`` (the plant's
-impedance magnitude at the feedback crossover ``w_c = 2 pi crossover_hz``) and
-``Kd = kd_ratio Kp / w_c``, and ``B_i`` brings the plant to critical damping (0 on ``interaction``, whose
+With ``kp``/``kd`` left ``None`` they are set from the plant: ``Kp = M w_c^2 + B w_c + K``
+(an upper bound of the plant's impedance at the feedback crossover ``w_c = 2 pi crossover_hz``)
+and ``Kd = kd_ratio Kp / w_c``, and ``B_i`` brings the plant to critical damping (0 on ``interaction``, whose
 load is already overdamped); this keeps the delayed loop stable on both plants and makes the
 zero-exo case track the recording (tested).
 
