@@ -1,0 +1,69 @@
+"""The device interface: read the latest sensor frame, write a torque.
+
+A :class:`SensorFrame` carries a sequence number, the device's timestamp (s), the channel
+values in the order of ``names`` (canonical channel names, see :mod:`exotraj.data.channels`),
+a session number (a replay's trial: a new session restarts calibration) and, when the device
+knows it, the activity code of the sample (used only for standing calibration, as offline).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from exotraj.errors import ExotrajError
+
+
+@dataclass
+class SensorFrame:
+    seq: int
+    timestamp: float
+    values: np.ndarray
+    names: tuple[str, ...]
+    session: int = 0
+    activity: int = -1
+
+    def get(self, name: str) -> float:
+        return float(self.values[self.names.index(name)])
+
+    def as_dict(self) -> dict[str, float]:
+        return {n: float(v) for n, v in zip(self.names, self.values)}
+
+
+class Device(Protocol):
+    channel_names: tuple[str, ...]
+
+    def open(self) -> None: ...
+
+    def read(self) -> SensorFrame | None:
+        """The next sensor frame, or None when no new one has arrived (never blocks)."""
+
+    def write(self, torque: np.ndarray) -> None:
+        """Command torque [left, right] in N m (already passed through the safety layer)."""
+
+    def close(self) -> None: ...
+
+    @property
+    def finished(self) -> bool:
+        """True when the device has no more data (a replay's end, a closed connection)."""
+
+    def stats(self) -> dict: ...
+
+
+def open_device(spec: str, *, dataset: str | None = None, loop: bool = True, **kw) -> Device:
+    """``replay:PATH`` or ``tcp:HOST:PORT`` (see :mod:`.replay`, :mod:`.tcp`)."""
+    kind, _, rest = spec.partition(":")
+    if kind == "replay" and rest:
+        from exotraj.runtime.devices.replay import ReplayDevice
+
+        return ReplayDevice.from_path(rest, dataset=dataset, loop=loop, **kw)
+    if kind == "tcp" and rest:
+        from exotraj.runtime.devices.tcp import TcpDevice
+
+        host, _, port = rest.rpartition(":")
+        if not port.isdigit():
+            raise ExotrajError(f"--device {spec!r}: expected tcp:HOST:PORT (e.g. tcp:127.0.0.1:5555)")
+        return TcpDevice(host or "127.0.0.1", int(port), **kw)
+    raise ExotrajError(f"--device {spec!r}: expected replay:PATH or tcp:HOST:PORT")

@@ -1,0 +1,218 @@
+"""The inference worker: predict a trajectory from the latest observation window, off the I/O tick.
+
+Two runners with one interface (``submit`` / ``poll``, neither ever blocks the tick):
+
+- :class:`ThreadedInference`: a worker thread takes the request from a one-slot queue, runs
+  ``predict`` and posts a timestamped result; exceptions are captured and posted as results
+  with ``error`` set, for the safety layer. Used on the real-time clock.
+- :class:`VirtualInference`: on the virtual clock, ``predict`` runs at once but its result only
+  becomes visible once the simulated latency has passed on that clock (configured, set by the
+  predictor as ``simulated_latency_s``, or the measured compute time), so late predictions are
+  deterministic and testable without wall-clock sleeps.
+
+:func:`make_inference_backend` loads a predictor; backends other than ``torch`` come later.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from exotraj.data.preprocess import PreprocessConfig
+from exotraj.errors import ExotrajError
+from exotraj.runtime.clock import Clock
+from exotraj.runtime.slots import BoundedQueue
+from exotraj.timing import Timing
+
+
+@runtime_checkable
+class PredictorLike(Protocol):
+    timing: Timing
+    feature_names: tuple[str, ...]
+
+    def predict(self, obs: np.ndarray, nfe: int | None = None, noise: str = "zero") -> np.ndarray: ...
+
+
+def make_inference_backend(model_path_or_run_dir, backend: str = "torch") -> PredictorLike:
+    """A predictor for the run-time loop. ``torch``: :func:`exotraj.models.registry.load_predictor`."""
+    if backend == "torch":
+        try:
+            from exotraj.models.registry import load_predictor
+        except ModuleNotFoundError as e:
+            raise ExotrajError(f"the torch backend needs exotraj.models.registry ({e})") from None
+        return load_predictor(model_path_or_run_dir)
+    raise ExotrajError(f"backend {backend} not available")
+
+
+def preprocess_of(predictor) -> PreprocessConfig:
+    """The predictor's pre-processing (from the checkpoint), or the default."""
+    cand = getattr(predictor, "preprocess", None)
+    if cand is None:
+        extra = getattr(predictor, "extra", None) or {}
+        cand = extra.get("preprocess") if isinstance(extra, dict) else None
+    if cand is None:
+        return PreprocessConfig()
+    if isinstance(cand, PreprocessConfig):
+        return cand
+    if isinstance(cand, dict):
+        return PreprocessConfig.from_dict(cand)
+    return PreprocessConfig()
+
+
+@dataclass
+class InferenceResult:
+    req_id: int
+    base_tick: int
+    pred: np.ndarray | None  # [T_p, 4] float64
+    submit_ns: int
+    ready_ns: int
+    compute_ns: int
+    error: str | None = None
+
+
+def _run_predict(predictor, obs: np.ndarray, nfe, noise) -> np.ndarray:
+    out = predictor.predict(obs[None], nfe=nfe, noise=noise)
+    out = np.asarray(out, dtype=np.float64)
+    if out.ndim == 3:
+        out = out[0]
+    T_p = predictor.timing.pred_steps
+    if out.shape != (T_p, 4):
+        raise ExotrajError(f"predictor returned shape {out.shape}, expected ({T_p}, 4)")
+    if not np.isfinite(out).all():
+        raise ExotrajError("predictor returned non-finite values")
+    return out
+
+
+class VirtualInference:
+    """Deterministic runner for the virtual clock."""
+
+    def __init__(self, predictor: PredictorLike, clock: Clock, latency_s: float | None = None,
+                 nfe: int | None = None, noise: str = "zero") -> None:
+        self.predictor = predictor
+        self.clock = clock
+        self.latency_s = latency_s
+        self.nfe, self.noise = nfe, noise
+        self._pending: InferenceResult | None = None
+
+    def start(self) -> None:
+        pass
+
+    def stop(self) -> None:
+        pass
+
+    @property
+    def alive(self) -> bool:
+        return True
+
+    @property
+    def busy(self) -> bool:
+        return self._pending is not None
+
+    def submit(self, req_id: int, base_tick: int, obs: np.ndarray) -> bool:
+        if self._pending is not None:
+            return False
+        t_sub = self.clock.now_ns()
+        w0 = time.perf_counter_ns()
+        pred, err = None, None
+        try:
+            pred = _run_predict(self.predictor, obs, self.nfe, self.noise)
+        except Exception as e:  # reported to the safety layer
+            err = f"{type(e).__name__}: {e}"
+        compute = time.perf_counter_ns() - w0
+        lat = getattr(self.predictor, "simulated_latency_s", None)
+        if lat is None:
+            lat = self.latency_s
+        lat_ns = compute if lat is None else (int(round(lat * 1e9)) if np.isfinite(lat) else 1 << 62)
+        self._pending = InferenceResult(req_id, base_tick, pred, t_sub, t_sub + lat_ns, lat_ns, err)
+        return True
+
+    def poll(self) -> InferenceResult | None:
+        r = self._pending
+        if r is not None and self.clock.now_ns() >= r.ready_ns:
+            self._pending = None
+            return r
+        return None
+
+
+class ThreadedInference:
+    """Worker thread; the tick only ever does non-blocking queue operations."""
+
+    def __init__(self, predictor: PredictorLike, clock: Clock, nfe: int | None = None, noise: str = "zero",
+                 threads: int | None = None, cpus: set[int] | None = None) -> None:
+        self.predictor = predictor
+        self.clock = clock
+        self.nfe, self.noise = nfe, noise
+        self.threads = threads
+        self.cpus = cpus
+        self._req: BoundedQueue = BoundedQueue(1, drop="newest")
+        self._out: BoundedQueue = BoundedQueue(4, drop="oldest")
+        self._busy = False
+        self._stop = False
+        self._thread = threading.Thread(target=self._work, name="exotraj-inference", daemon=True)
+        self.crash: str | None = None
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        self._stop = True
+        self._req._event.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+
+    @property
+    def alive(self) -> bool:
+        return self._thread.is_alive() or not self._thread.ident
+
+    @property
+    def busy(self) -> bool:
+        return self._busy
+
+    def submit(self, req_id: int, base_tick: int, obs: np.ndarray) -> bool:
+        if self._busy:
+            return False
+        self._busy = True
+        return self._req.put_nowait((req_id, base_tick, obs, self.clock.now_ns()))
+
+    def poll(self) -> InferenceResult | None:
+        r = self._out.get_nowait()
+        if r is not None:
+            self._busy = False
+        return r
+
+    def _work(self) -> None:
+        try:
+            if self.cpus and hasattr(os, "sched_setaffinity"):
+                try:
+                    os.sched_setaffinity(0, self.cpus)  # this thread only (Linux)
+                except OSError:
+                    pass
+            if self.threads is not None:
+                try:
+                    import torch
+
+                    torch.set_num_threads(self.threads)
+                except Exception:
+                    pass
+            while not self._stop:
+                item = self._req.get(timeout=0.1)
+                if item is None:
+                    continue
+                req_id, base, obs, t_sub = item
+                w0 = time.perf_counter_ns()
+                pred, err = None, None
+                try:
+                    pred = _run_predict(self.predictor, obs, self.nfe, self.noise)
+                except Exception as e:
+                    err = f"{type(e).__name__}: {e}"
+                done = self.clock.now_ns()
+                self._out.put_nowait(InferenceResult(req_id, base, pred, t_sub, done,
+                                                     time.perf_counter_ns() - w0, err))
+        except BaseException as e:  # the worker itself died: the loop sees alive == False
+            self.crash = f"{type(e).__name__}: {e}"
+            raise

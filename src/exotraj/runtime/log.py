@@ -1,0 +1,186 @@
+"""Per-tick log: sensors, reference (first step), torque, stage timings and safety state.
+
+The tick thread fills one row of a preallocated one-second chunk (no per-tick allocation);
+each full chunk goes through a non-blocking queue to a writer thread, which appends it and
+flushes, so a crash loses at most the last second:
+
+- ``.csv``: rows appended and flushed.
+- ``.parquet``: a Parquet file has its footer written only at close, so during the run the
+  chunks go to an Arrow IPC stream journal beside it (``OUT.parquet.journal.arrows``), each
+  flushed; a clean close converts it to ``OUT.parquet`` and removes the journal.
+  :func:`read_log` reads either, recovering every complete chunk of a journal left by a crash.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import numpy as np
+
+from exotraj.runtime.slots import BoundedQueue
+
+INT_COLUMNS = ("tick", "seq", "session", "new_sample", "pred_id", "pred_age", "safety_state", "deadline_miss")
+
+
+def journal_path(path: str | Path) -> Path:
+    return Path(str(path) + ".journal.arrows")
+
+
+class LogWriter:
+    """Writer thread for chunks of rows (float64 [rows, columns])."""
+
+    def __init__(self, path: str | Path, columns: list[str]) -> None:
+        self.path = Path(path)
+        self.columns = list(columns)
+        self.kind = "csv" if self.path.suffix == ".csv" else "parquet"
+        self._q: BoundedQueue = BoundedQueue(4096, drop="oldest")
+        self._stop = False
+        self.rows_written = 0
+        self.error: str | None = None
+        self.metadata: dict = {}
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        if self.kind == "csv":
+            self._f = open(self.path, "w", buffering=1 << 16)
+            self._f.write(",".join(self.columns) + "\n")
+            self._f.flush()
+        else:
+            import pyarrow as pa
+
+            self._schema = pa.schema([(c, pa.float64()) for c in self.columns])
+            self._sink = pa.OSFile(str(journal_path(self.path)), "wb")
+            self._w = pa.ipc.new_stream(self._sink, self._schema)
+        self._thread = threading.Thread(target=self._work, name="exotraj-log", daemon=True)
+        self._thread.start()
+
+    def put(self, chunk: np.ndarray) -> None:
+        self._q.put_nowait(chunk)
+
+    def _write(self, chunk: np.ndarray) -> None:
+        if len(chunk) == 0:
+            return
+        if self.kind == "csv":
+            np.savetxt(self._f, chunk, fmt="%.9g", delimiter=",")
+            self._f.flush()
+        else:
+            import pyarrow as pa
+
+            batch = pa.RecordBatch.from_arrays([pa.array(chunk[:, j]) for j in range(chunk.shape[1])],
+                                               schema=self._schema)
+            self._w.write_batch(batch)
+            self._sink.flush()
+        self.rows_written += len(chunk)
+
+    def _work(self) -> None:
+        while True:
+            item = self._q.get(timeout=0.2)
+            if item is None:
+                if self._stop and len(self._q) == 0:
+                    break
+                continue
+            try:
+                self._write(item)
+            except Exception as e:  # keep the loop alive; the summary reports it
+                self.error = f"{type(e).__name__}: {e}"
+
+    def close(self) -> None:
+        self._stop = True
+        self._q._event.set()
+        self._thread.join(30)
+        if self.kind == "csv":
+            self._f.close()
+            return
+        import pyarrow.parquet as pq
+
+        self._w.close()
+        self._sink.close()
+        table = _read_journal(journal_path(self.path))
+        table = _typed(table).replace_schema_metadata({"exotraj": json.dumps(self.metadata, default=str)})
+        pq.write_table(table, self.path)
+        journal_path(self.path).unlink()
+
+
+def _read_journal(path: Path):
+    import pyarrow as pa
+
+    batches, schema = [], None
+    with pa.OSFile(str(path), "rb") as f:
+        try:
+            reader = pa.ipc.open_stream(f)
+        except pa.ArrowInvalid:
+            return pa.table({})
+        schema = reader.schema
+        while True:
+            try:
+                batches.append(reader.read_next_batch())
+            except StopIteration:
+                break
+            except (pa.ArrowInvalid, OSError):  # a chunk cut short by a crash
+                break
+    return pa.Table.from_batches(batches, schema=schema)
+
+
+def _typed(table):
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    for c in INT_COLUMNS:
+        if c in table.column_names:
+            i = table.column_names.index(c)
+            col = pc.fill_null(pc.if_else(pc.is_nan(table[c]), -1.0, table[c]), -1.0)
+            table = table.set_column(i, c, pc.cast(col, pa.int64()))
+    return table
+
+
+def read_log(path: str | Path):
+    """The log as a pandas DataFrame (``.csv``, ``.parquet``, or a crashed run's journal)."""
+    import pandas as pd
+
+    path = Path(path)
+    if path.suffix == ".csv":
+        return pd.read_csv(path)
+    if path.exists():
+        return pd.read_parquet(path)
+    j = journal_path(path)
+    if j.exists():
+        return _typed(_read_journal(j)).to_pandas()
+    raise FileNotFoundError(path)
+
+
+class TickRecorder:
+    """Rows of the run in one-second chunks, kept in memory for the summary and sent to the log."""
+
+    def __init__(self, columns: list[str], chunk_rows: int, writer: LogWriter | None = None) -> None:
+        self.columns = list(columns)
+        self.col = {c: i for i, c in enumerate(self.columns)}
+        self.chunk_rows = int(chunk_rows)
+        self.writer = writer
+        self.chunks: list[np.ndarray] = []
+        self.cur = np.full((self.chunk_rows, len(self.columns)), np.nan)
+        self.r = 0
+
+    def commit(self) -> None:
+        self.r += 1
+        if self.r == self.chunk_rows:
+            self.chunks.append(self.cur)
+            if self.writer is not None:
+                self.writer.put(self.cur)
+            self.cur = np.full((self.chunk_rows, len(self.columns)), np.nan)
+            self.r = 0
+
+    def finish(self) -> None:
+        if self.r:
+            part = self.cur[: self.r].copy()
+            self.chunks.append(part)
+            if self.writer is not None:
+                self.writer.put(part)
+            self.cur = np.full((self.chunk_rows, len(self.columns)), np.nan)
+            self.r = 0
+
+    def table(self) -> np.ndarray:
+        parts = self.chunks + ([self.cur[: self.r]] if self.r else [])
+        return np.concatenate(parts, axis=0) if parts else np.empty((0, len(self.columns)))
+
+    def column(self, name: str) -> np.ndarray:
+        return self.table()[:, self.col[name]]

@@ -1,0 +1,101 @@
+"""The trajectory buffer and prediction schedule (SPEC section 6, paper Fig. 3).
+
+A prediction ``p`` made from the observation window ending at tick ``b`` (its *base*) holds
+``p[m]`` = the trajectory at tick ``b + 1 + m`` (the target starts the step after the last
+observation, as in :mod:`exotraj.data.windows`). At tick ``t`` the controller tracks
+``p[k : k + N + 1]`` with ``k = t - b``, the prediction's age: the reference aligned to now.
+
+Schedule (defaults T_p = 40, L = 20, N = 15, i = 1): a prediction becomes active at tick ``a``;
+at ``a + L - N - i`` the next one is requested from the latest window, and at ``a + L - N`` it
+is swapped in, ``i`` ticks old, so used from ``k = i``: one prediction every L - N ticks. If it
+is not ready then, it is *late* (counted once): the active one stays in use while it lasts
+(``k + N + 1 <= T_p``); the late one is swapped in as soon as it arrives. When the active one
+runs out with nothing newer, :meth:`reference` returns None and ``exhausted`` is set: the
+loop reports a safety fault.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from exotraj.timing import Timing
+
+
+class PredictionScheduler:
+    def __init__(self, timing: Timing) -> None:
+        self.timing = timing
+        self.T_p = timing.pred_steps
+        self.N = timing.horizon
+        self.period = timing.steps_per_prediction  # L - N
+        self.request_at = self.period - timing.latency_steps  # L - N - i
+        self.late_predictions = 0
+        self.swaps = 0
+        self.discarded = 0
+        self.requests = 0
+        self.scheduled_requests = 0
+        self.max_age_used = 0
+        self.reset()
+
+    def reset(self) -> None:
+        self.active: np.ndarray | None = None
+        self.active_base = -1
+        self.active_id = -1
+        self.activated_at = -1
+        self.pending_id: int | None = None
+        self.pending_base = -1
+        self._ready: tuple[int, int, np.ndarray] | None = None  # (id, base, pred)
+        self._late_counted = False
+        self.exhausted = False
+
+    # -- requests --------------------------------------------------------------------------------
+    def wants_request(self, tick: int) -> bool:
+        if self.pending_id is not None or self._ready is not None:
+            return False
+        if self.active is None:
+            return True  # bootstrap: as soon as the window is ready
+        return tick - self.activated_at >= self.request_at
+
+    def requested(self, tick: int, req_id: int) -> None:
+        self.pending_id = req_id
+        self.pending_base = tick
+        self._late_counted = False
+        self.requests += 1
+        if self.active is not None:
+            self.scheduled_requests += 1
+
+    def offer(self, req_id: int, base_tick: int, pred: np.ndarray) -> bool:
+        """A finished prediction; False (discarded) when it is not the one pending."""
+        if req_id != self.pending_id:
+            self.discarded += 1
+            return False
+        self.pending_id = None
+        self._ready = (req_id, base_tick, pred)
+        return True
+
+    def cancel_pending(self) -> None:
+        self.pending_id = None
+
+    # -- the reference of this tick ----------------------------------------------------------------
+    def reference(self, tick: int) -> np.ndarray | None:
+        """``[N + 1, 4]`` view of the active prediction aligned to ``tick`` (None if there is none)."""
+        if self._ready is not None and (self.active is None or tick - self.activated_at >= self.period):
+            rid, base, pred = self._ready
+            self._ready = None
+            if tick - base + self.N + 1 <= self.T_p:
+                self.active, self.active_base, self.active_id, self.activated_at = pred, base, rid, tick
+                self.swaps += 1
+            else:
+                self.discarded += 1
+        if (self.pending_id is not None and self.active is not None and not self._late_counted
+                and tick - self.activated_at >= self.period):
+            self.late_predictions += 1
+            self._late_counted = True
+        if self.active is None:
+            return None
+        k = tick - self.active_base
+        if k + self.N + 1 > self.T_p:
+            self.exhausted = True
+            return None
+        if k > self.max_age_used:
+            self.max_age_used = k
+        return self.active[k:k + self.N + 1]

@@ -1,0 +1,119 @@
+"""The run's summary (``exotraj run --json``): loop rate, deadlines, stage timings, online ADE.
+
+Online trajectory ADE: every prediction is compared with what then happened, the recorded
+future of its session calibrated the same way (the session's online standing offsets; velocity
+labels from the calibrated angle as :func:`exotraj.data.preprocess.velocity_labels` makes them
+offline), over all T_p steps whose ticks were recorded in the same session. ADE is the mean
+Euclidean error per step, for the angles [l, r], the velocities [l, r] and all four.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from exotraj.data.channels import HIP_ANGLE
+from exotraj.data.preprocess import velocity_labels
+
+
+def _pct(x) -> dict:
+    x = np.asarray(x, dtype=np.float64)
+    x = x[np.isfinite(x)]
+    if len(x) == 0:
+        return {"p50": None, "p99": None, "max": None}
+    p50, p99 = np.percentile(x, [50, 99])
+    return {"p50": round(float(p50), 4), "p99": round(float(p99), 4), "max": round(float(x.max()), 4)}
+
+
+def online_ade(loop, table: np.ndarray) -> dict:
+    col = loop.recorder.col
+    T_p = loop.timing.pred_steps
+    n = len(table)
+    if n == 0 or not loop.predictions:
+        return {"angle": None, "velocity": None, "combined": None, "predictions": 0}
+    session = table[:, col["session"]]
+    ang = table[:, [col[HIP_ANGLE["l"]], col[HIP_ANGLE["r"]]]]
+    new = table[:, col["new_sample"]] > 0
+    target = np.full((n, 4), np.nan)
+    fs = 1.0 / loop.timing.dt
+    for s, off in loop.session_offsets.items():
+        idx = np.flatnonzero(session == s)
+        if len(idx) < 2:
+            continue
+        a = ang[idx] - off
+        if not np.isfinite(a).all():  # a faulty stretch: evaluate up to the first bad sample
+            good = np.isfinite(a).all(axis=1)
+            first_bad = int(np.argmin(good))
+            idx, a = idx[:first_bad], a[:first_bad]
+            if len(idx) < 2:
+                continue
+        target[idx, :2] = a
+        target[idx, 2] = velocity_labels(a[:, 0], fs, loop.preprocess)
+        target[idx, 3] = velocity_labels(a[:, 1], fs, loop.preprocess)
+    target[~new] = np.nan
+    errs = []
+    for base, s, pred in loop.predictions:
+        lo, hi = base + 1, base + 1 + T_p
+        if hi > n:
+            continue
+        y = target[lo:hi]
+        if not np.isfinite(y).all() or (session[lo:hi] != s).any():
+            continue
+        errs.append(pred - y)
+    if not errs:
+        return {"angle": None, "velocity": None, "combined": None, "predictions": 0}
+    e = np.stack(errs)
+    return {"angle": round(float(np.linalg.norm(e[..., :2], axis=-1).mean()), 6),
+            "velocity": round(float(np.linalg.norm(e[..., 2:], axis=-1).mean()), 6),
+            "combined": round(float(np.linalg.norm(e, axis=-1).mean()), 6),
+            "predictions": len(errs)}
+
+
+def summarize(loop) -> dict:
+    table = loop.recorder.table()
+    col = loop.recorder.col
+    dt = loop.timing.dt
+    ticks = len(table)
+    tq = table[:, [col["torque_l"], col["torque_r"]]] if ticks else np.zeros((0, 2))
+    rate = np.abs(np.diff(tq, axis=0)).max() / dt if ticks > 1 else 0.0
+    sched = loop.sched
+    dl = loop.deadlines
+    sim_s = ticks * dt
+    stage_ms = {s: _pct(table[:, col[f"{s}_us"]] * 1e-3) for s in ("read", "check", "obs", "sched", "mpc",
+                                                                   "safety", "write")} if ticks else {}
+    scheduled = sched.scheduled_requests
+    out = {
+        "ticks": ticks,
+        "duration_s": round(sim_s, 3),
+        "wall_s": round(loop.wall_s, 3),
+        "clock": "virtual" if loop.clock.virtual else "realtime",
+        "loop_hz": round(ticks / loop.wall_s, 2) if loop.clock.virtual is False and loop.wall_s > 0 else
+        round(1.0 / dt, 2),
+        "speed_x_realtime": round(sim_s / loop.wall_s, 2) if loop.wall_s > 0 else None,
+        "deadline_misses": int(dl.misses) if dl else 0,
+        "skipped_ticks": int(dl.skipped) if dl else 0,
+        "max_wake_late_ms": round(dl.max_late_ns * 1e-6, 4) if dl else None,
+        "tick_ms": _pct(table[:, col["tick_us"]] * 1e-3) if ticks else _pct([]),
+        "stage_ms": stage_ms,
+        "inference_ms": _pct(np.asarray(loop.inference_compute_ns) * 1e-6),
+        "inference_latency_ms": _pct(np.asarray(loop.inference_latency_ns) * 1e-6),
+        "predictions": len(loop.predictions),
+        "prediction_requests": sched.requests,
+        "late_predictions": int(sched.late_predictions),
+        "inference_on_time_fraction": (round(1.0 - sched.late_predictions / scheduled, 6) if scheduled else None),
+        "max_reference_age_steps": int(sched.max_age_used),
+        "online_ade": online_ade(loop, table),
+        "max_abs_torque_nm": round(float(np.abs(tq).max()), 6) if ticks else 0.0,
+        "max_torque_rate_nm_s": round(float(rate), 4),
+        "torque_limit_nm": loop.safety.limit,
+        "safety_events": list(loop.safety.events),
+        "safety_notes": len(loop.safety.notes),
+        "fault": loop.safety.fault_reason,
+        "stop_reason": loop.stop_reason,
+        "repeated_samples": loop.repeated_samples,
+        "controller": loop.controller_name,
+        "device": loop.device.stats() if hasattr(loop.device, "stats") else {},
+        "timing": loop.timing.to_dict(),
+    }
+    if loop.cfg.log_path:
+        out["log"] = str(loop.cfg.log_path)
+    return out
