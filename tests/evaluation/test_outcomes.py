@@ -180,7 +180,11 @@ def test_outcomes_command(tmp_path, capsys):
     from exotraj.commands import report
 
     parser = argparse.ArgumentParser()
-    report.register(parser.add_subparsers())  # only this module's commands: independent of the others
+    sub = parser.add_subparsers()
+    report.register(sub)  # only this module's commands: independent of the others
+    parser.format_help()  # help strings render (a bare '%' in them breaks argparse)
+    for p in sub.choices.values():
+        p.format_help()
 
     def run(argv):
         args = parser.parse_args(argv)

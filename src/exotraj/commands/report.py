@@ -15,7 +15,7 @@ from exotraj.errors import ConfigError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    o = sub.add_parser("outcomes", help="metabolic power, heart rate, EMG RMS and % changes between conditions "
+    o = sub.add_parser("outcomes", help="metabolic power, heart rate, EMG RMS and percent changes between conditions "
                                         "from your experiment's CSV files (docs/outcomes.md)")
     o.add_argument("--manifest", required=True, help="manifest CSV: subject, condition, trial_file, body_mass_kg[, task]")
     o.add_argument("--last-s", type=float, default=120.0, help="average over the last seconds of each trial (default 120)")
