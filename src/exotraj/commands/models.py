@@ -214,7 +214,8 @@ def run_evaluate(run_dir, dataset, root, subjects, nfes, stride, k_unc=0, max_wi
     key, prim = _primary(res, nfes[0])
     out = {"model": model.name, "preset": model.preset, "run_dir": str(run_dir), "nfe": nfes[0], "nfes": nfes,
            "subjects": list(subjects), "set": key, "ade": prim["ade"], "r2_paper": prim["r2_paper"],
-           "r2": prim["r2"], "latency_ms": res["latency_ms"][str(nfes[0])], "window_stride": stride, **res}
+           "r2": prim["r2"], "latency_ms": res["latency_ms"][str(nfes[0])], "window_stride": stride,
+           "latency_ms_by_nfe": res["latency_ms"], **{k: v for k, v in res.items() if k != "latency_ms"}}
     return model, out
 
 
@@ -232,7 +233,7 @@ def cmd_evaluate(args) -> int:
                   f"angle {a['angle'].get('40', float('nan')):.4f} vel {a['velocity'].get('40', float('nan')):.4f} "
                   f"(T_p 20/40); r2_paper {m['r2_paper']['combined'].get('40', float('nan')):.4f} "
                   f"r2 {m['r2']['combined'].get('40', float('nan')):.4f}; latency median "
-                  f"{out['latency_ms'][str(nfe)]['median']:.2f} ms p99 {out['latency_ms'][str(nfe)]['p99']:.2f} ms")
+                  f"{out['latency_ms_by_nfe'][str(nfe)]['median']:.2f} ms p99 {out['latency_ms_by_nfe'][str(nfe)]['p99']:.2f} ms")
     if "uncertainty" in out:
         for k, u in out["uncertainty"].items():
             g = u["groups"]["combined"]
@@ -321,6 +322,9 @@ def run_compare(args, log=print) -> dict:
         train_subj = train_subj or [s for s in _subjects_of(P) if s not in test_subj]
         splits = [make_split(P, train_subj, test_subj, scfg, name="crosssub")]
     overrides = _overrides(args.set)
+    unused = [k for k in overrides if not any(_accepts(n, k) for n in models)]
+    if unused:
+        raise ConfigError(f"--set: option(s) {unused} apply to none of the models {models}")
     out_root = Path(args.out) if args.out else None
     folds = []
     t0 = time.time()
@@ -468,7 +472,7 @@ def cmd_ablate_nfe(args) -> int:
     for n in nfes:
         for s, m in out["by_nfe"][str(n)].items():
             if m.get("n_windows"):
-                lat = out["latency_ms"][str(n)]
+                lat = out["latency_ms_by_nfe"][str(n)]
                 lines.append(f"| {n} | {s} | {m['ade']['combined']['20']:.4f} | {m['ade']['combined']['40']:.4f} | "
                              f"{100 * m['r2_paper']['combined']['40']:.2f} | {lat['median']:.2f} | {lat['p99']:.2f} |")
     print("\n".join(lines))
