@@ -184,3 +184,18 @@ def test_sessions_recalibrate_and_duration_loops(gait_trial):
     assert len(lp.session_offsets) >= 4
     np.testing.assert_allclose(lp.session_offsets[1], [0.3, 0.2], atol=1e-9)
     assert s["device"]["passes"] >= 2
+
+
+@pytest.mark.parametrize("name", ["mpc", "pd"])
+def test_real_controllers_in_the_loop(gait_trial, name):
+    pytest.importorskip("exotraj.control.controller")
+    from exotraj.runtime.controllers import get_controller
+
+    ctrl, cname = get_controller(name, Timing())
+    s, lp, dev = run([gait_trial], controller=ctrl, faults=[ReplayFault("jump", 900, value=0.6)])
+    check_torque_invariants(lp, dev)
+    assert cname == name and s["controller"] == name
+    assert s["fault"].startswith("sensor_jump")
+    assert np.abs(dev.torques[250:899]).max() > 0.05  # it assisted before the fault
+    check_fade(lp, dev, 900)
+    assert s["stage_ms"]["mpc"]["p50"] is not None

@@ -15,6 +15,7 @@ class SimplePD:
 
     def __init__(self, timing: Timing, kp: float = 20.0, kd: float = 0.005) -> None:
         self.kp, self.kd = kp, kd
+        self.ref_steps = timing.horizon + 1
         self._u = np.zeros(2)
 
     def reset(self) -> None:

@@ -16,6 +16,7 @@ Two runners with one interface (``submit`` / ``poll``, neither ever blocks the t
 from __future__ import annotations
 
 import os
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -128,7 +129,7 @@ class VirtualInference:
         if lat is None:
             lat = self.latency_s
         lat_ns = compute if lat is None else (int(round(lat * 1e9)) if np.isfinite(lat) else 1 << 62)
-        self._pending = InferenceResult(req_id, base_tick, pred, t_sub, t_sub + lat_ns, lat_ns, err)
+        self._pending = InferenceResult(req_id, base_tick, pred, t_sub, t_sub + lat_ns, compute, err)
         return True
 
     def poll(self) -> InferenceResult | None:
@@ -157,6 +158,12 @@ class ThreadedInference:
         self.crash: str | None = None
 
     def start(self) -> None:
+        torch = sys.modules.get("torch")  # only a torch predictor has imported it; never import it here
+        if self.threads is not None and torch is not None:
+            try:
+                torch.set_num_threads(self.threads)
+            except Exception:
+                pass
         self._thread.start()
 
     def stop(self, timeout: float = 2.0) -> None:
@@ -191,13 +198,6 @@ class ThreadedInference:
                 try:
                     os.sched_setaffinity(0, self.cpus)  # this thread only (Linux)
                 except OSError:
-                    pass
-            if self.threads is not None:
-                try:
-                    import torch
-
-                    torch.set_num_threads(self.threads)
-                except Exception:
                     pass
             while not self._stop:
                 item = self._req.get(timeout=0.1)

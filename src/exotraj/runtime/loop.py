@@ -61,7 +61,7 @@ class RuntimeLoop:
         if abs(fs - t.rate_hz) > 1e-6:
             raise ConfigError(f"device samples at {fs} Hz but the loop runs at {t.rate_hz} Hz")
         self.obs = ObservationBuffer(predictor.feature_names, self.channels, t, self.preprocess, fs)
-        self.sched = PredictionScheduler(t)
+        self.sched = PredictionScheduler(t, getattr(controller, "ref_steps", None))
         cpus_infer = None
         self._tick_cpus = None
         if cfg.realtime and cfg.pin_cpus and hasattr(os, "sched_getaffinity"):
@@ -178,6 +178,7 @@ class RuntimeLoop:
         session_reset = self.cfg.session_reset
         stop_on_fault = self.cfg.stop_on_fault
         stages = np.zeros(len(STAGES))
+        has_dev_stop = hasattr(dev, "stop_requested")
         while n_ticks is None or self.ticks < n_ticks:
             tick = self.ticks
             late = dl.wait()
@@ -187,6 +188,8 @@ class RuntimeLoop:
             t1 = pc()
             new = frame is not None and frame.seq != last_seq
             ok = False
+            if has_dev_stop and dev.stop_requested:
+                self._stop_flag = True
             if self._stop_flag and not safety.faulted:
                 safety.stop(tick, "stop_requested")
             # -- sensor checks -----------------------------------------------------------------------

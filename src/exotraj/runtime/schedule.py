@@ -2,14 +2,17 @@
 
 A prediction ``p`` made from the observation window ending at tick ``b`` (its *base*) holds
 ``p[m]`` = the trajectory at tick ``b + 1 + m`` (the target starts the step after the last
-observation, as in :mod:`exotraj.data.windows`). At tick ``t`` the controller tracks
-``p[k : k + N + 1]`` with ``k = t - b``, the prediction's age: the reference aligned to now.
+observation, as in :mod:`exotraj.data.windows`). At tick ``t`` the prediction's age is
+``k = t - b`` and the controller gets the reference aligned to now, row ``j`` = tick ``t + j``
+(row 0 = now, the convention of :mod:`exotraj.control.controller`): ``p[k - 1 : k - 1 + n_ref]``
+with ``n_ref`` the controller's ``ref_steps`` (N + 1 for the MPC, L + 1 for the PD). (With
+``i = 0`` a prediction can be used at age 0, where ``p[0]``, one step ahead, stands in for now.)
 
 Schedule (defaults T_p = 40, L = 20, N = 15, i = 1): a prediction becomes active at tick ``a``;
 at ``a + L - N - i`` the next one is requested from the latest window, and at ``a + L - N`` it
-is swapped in, ``i`` ticks old, so used from ``k = i``: one prediction every L - N ticks. If it
-is not ready then, it is *late* (counted once): the active one stays in use while it lasts
-(``k + N + 1 <= T_p``); the late one is swapped in as soon as it arrives. When the active one
+is swapped in, ``i`` ticks old, so used shifted by its age ``i``: one prediction every L - N
+ticks. If it is not ready then, it is *late* (counted once): the active one stays in use while
+it lasts (``k - 1 + n_ref <= T_p``); the late one is swapped in as soon as it arrives. When the active one
 runs out with nothing newer, :meth:`reference` returns None and ``exhausted`` is set: the
 loop reports a safety fault.
 """
@@ -22,10 +25,17 @@ from exotraj.timing import Timing
 
 
 class PredictionScheduler:
-    def __init__(self, timing: Timing) -> None:
+    def __init__(self, timing: Timing, n_ref: int | None = None) -> None:
         self.timing = timing
         self.T_p = timing.pred_steps
         self.N = timing.horizon
+        self.n_ref = int(n_ref) if n_ref is not None else self.N + 1
+        if not 1 <= self.n_ref <= self.T_p - timing.latency_steps - timing.steps_per_prediction + 2:
+            from exotraj.errors import ConfigError
+
+            raise ConfigError(f"the controller reads {self.n_ref} reference rows, but a prediction of "
+                              f"T_p={self.T_p} steps used up to age i + L - N - 1 = "
+                              f"{timing.latency_steps + timing.steps_per_prediction - 1} holds fewer")
         self.period = timing.steps_per_prediction  # L - N
         self.request_at = self.period - timing.latency_steps  # L - N - i
         self.late_predictions = 0
@@ -77,11 +87,11 @@ class PredictionScheduler:
 
     # -- the reference of this tick ----------------------------------------------------------------
     def reference(self, tick: int) -> np.ndarray | None:
-        """``[N + 1, 4]`` view of the active prediction aligned to ``tick`` (None if there is none)."""
+        """``[n_ref, 4]`` view of the active prediction, row 0 = ``tick`` (None if there is none)."""
         if self._ready is not None and (self.active is None or tick - self.activated_at >= self.period):
             rid, base, pred = self._ready
             self._ready = None
-            if tick - base + self.N + 1 <= self.T_p:
+            if max(tick - base - 1, 0) + self.n_ref <= self.T_p:
                 self.active, self.active_base, self.active_id, self.activated_at = pred, base, rid, tick
                 self.swaps += 1
             else:
@@ -93,9 +103,10 @@ class PredictionScheduler:
         if self.active is None:
             return None
         k = tick - self.active_base
-        if k + self.N + 1 > self.T_p:
+        s = k - 1 if k > 0 else 0
+        if s + self.n_ref > self.T_p:
             self.exhausted = True
             return None
         if k > self.max_age_used:
             self.max_age_used = k
-        return self.active[k:k + self.N + 1]
+        return self.active[s:s + self.n_ref]

@@ -1,0 +1,135 @@
+"""``exotraj run`` (the 200 Hz loop on a device) and ``exotraj tcp-sim`` (issue 5).
+
+    exotraj run --model RUN_DIR --device replay:FILE_OR_FOLDER [--dataset NAME] [--realtime]
+                [--duration S] [--controller mpc|mpc-ipopt|pd] [--log OUT.parquet] --json
+    exotraj run --model RUN_DIR --device tcp:127.0.0.1:5555 --realtime --duration 60
+    exotraj tcp-sim --port 5555 --replay FILE
+
+``--model fake:extrapolate`` runs the loop with a stand-in predictor (no trained model needed;
+for trying the loop and devices, not for assistance).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+
+from exotraj.errors import ExotrajError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    r = sub.add_parser("run", help="run the 200 Hz assistance loop on a device (replay or TCP)")
+    r.add_argument("--model", required=True, help="RUN_DIR of a trained predictor (or fake:extrapolate)")
+    r.add_argument("--backend", default="torch", help="inference backend (default torch)")
+    r.add_argument("--device", required=True, help="replay:PATH (a trial file or folder) or tcp:HOST:PORT")
+    r.add_argument("--dataset", default=None, help="dataset reader for replay:PATH when the path cannot tell")
+    r.add_argument("--realtime", action="store_true",
+                   help="pace ticks on the monotonic clock (default for tcp); else virtual time, as fast as possible")
+    r.add_argument("--duration", type=float, default=None,
+                   help="seconds to run; a replay loops over its trials until then (default: play once)")
+    r.add_argument("--controller", default="mpc", help="mpc (default), mpc-ipopt or pd")
+    r.add_argument("--log", default=None, help="per-tick log, .parquet or .csv")
+    r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    r.add_argument("--latency", type=float, default=None,
+                   help="virtual clock only: seconds each inference takes (default: the measured time)")
+    r.add_argument("--nfe", type=int, default=None, help="network evaluations per prediction (flow models)")
+    r.add_argument("--max-torque", type=float, default=None, help="extra torque limit in N m (below 15 / 22)")
+    r.add_argument("--rate-limit", type=float, default=500.0, help="torque rate limit in N m/s (default 500)")
+    r.add_argument("--fade-ms", type=float, default=100.0, help="fade to zero on a fault within this (default 100)")
+    r.add_argument("--stop-on-fault", action="store_true", help="end the run once a fault has faded torque out")
+    r.add_argument("--inference-threads", type=int, default=1, help="torch threads for inference (default 1)")
+    r.add_argument("--no-pin", action="store_true", help="do not pin the tick and inference threads to CPUs")
+    r.add_argument("--accept-timeout", type=float, default=30.0, help="tcp: seconds to wait for the connection")
+    r.set_defaults(func=cmd_run)
+
+    t = sub.add_parser("tcp-sim", help="stand-in microcontroller: stream a recorded trial to `exotraj run --device tcp:...`")
+    t.add_argument("--port", type=int, required=True)
+    t.add_argument("--host", default="127.0.0.1")
+    t.add_argument("--replay", required=True, help="trial file or folder (as replay:PATH)")
+    t.add_argument("--dataset", default=None)
+    t.add_argument("--duration", type=float, default=None, help="seconds to stream (loops the recording)")
+    t.add_argument("--connect-timeout", type=float, default=30.0)
+    t.add_argument("--json", action="store_true")
+    t.set_defaults(func=cmd_tcp_sim)
+
+
+def _predictor(spec: str, backend: str):
+    if spec.startswith("fake:"):
+        from exotraj.runtime.fakes import ExtrapolatingPredictor
+
+        if spec != "fake:extrapolate":
+            raise ExotrajError(f"--model {spec!r}: the only stand-in is fake:extrapolate")
+        return ExtrapolatingPredictor()
+    from exotraj.runtime.inference import make_inference_backend
+
+    return make_inference_backend(spec, backend)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from exotraj.runtime.config import RuntimeConfig, SafetyConfig
+    from exotraj.runtime.controllers import get_controller
+    from exotraj.runtime.devices import open_device
+    from exotraj.runtime.loop import RuntimeLoop
+
+    predictor = _predictor(args.model, args.backend)
+    timing = predictor.timing
+    is_tcp = args.device.startswith("tcp:")
+    realtime = args.realtime or is_tcp
+    safety = SafetyConfig(user_torque_nm=args.max_torque, rate_limit_nm_s=args.rate_limit,
+                          fade_s=args.fade_ms / 1000.0)
+    cfg = RuntimeConfig(timing=timing, safety=safety, duration_s=args.duration, realtime=realtime,
+                        controller=args.controller, inference_latency_s=args.latency, log_path=args.log,
+                        stop_on_fault=args.stop_on_fault, pin_cpus=not args.no_pin,
+                        inference_threads=args.inference_threads, nfe=args.nfe)
+    controller, cname = get_controller(args.controller, timing, None)
+    kw = {"accept_timeout_s": args.accept_timeout} if is_tcp else {}
+    device = open_device(args.device, dataset=args.dataset, loop=args.duration is not None, **kw)
+    loop = RuntimeLoop(predictor, controller, device, cfg, controller_name=cname)
+    if not args.json:
+        print(f"exotraj run: {args.device}, {'real time' if realtime else 'virtual clock'}, "
+              f"controller {cname}, {args.duration or 'until the end'} s", file=sys.stderr)
+    old = signal.getsignal(signal.SIGTERM)
+    signal.signal(signal.SIGTERM, lambda *_: loop.request_stop())
+    try:
+        summary = loop.run()
+    finally:
+        signal.signal(signal.SIGTERM, old)
+    if args.json:
+        print(json.dumps(summary, default=float))
+    else:
+        _print_summary(summary)
+    return 0
+
+
+def _print_summary(s: dict) -> None:
+    def ms(d):
+        return "n/a" if d["p50"] is None else f"p50 {d['p50']:.3f} / p99 {d['p99']:.3f} / max {d['max']:.3f} ms"
+
+    ade = s["online_ade"]
+    print(f"ticks {s['ticks']} ({s['duration_s']} s, {s['clock']}), loop {s['loop_hz']} Hz, "
+          f"deadline misses {s['deadline_misses']}")
+    print(f"tick (MPC + I/O): {ms(s['tick_ms'])}")
+    print(f"inference:        {ms(s['inference_ms'])}")
+    print(f"predictions {s['predictions']}, late {s['late_predictions']}, on time "
+          f"{s['inference_on_time_fraction']}")
+    if ade["angle"] is not None:
+        print(f"online ADE: angle {ade['angle']:.4f} rad, velocity {ade['velocity']:.4f} rad/s, "
+              f"combined {ade['combined']:.4f} ({ade['predictions']} predictions)")
+    print(f"max |torque| {s['max_abs_torque_nm']:.3f} N m (limit {s['torque_limit_nm']}), "
+          f"max rate {s['max_torque_rate_nm_s']:.1f} N m/s")
+    print(f"stop: {s['stop_reason']}; safety events: {s['safety_events'] or 'none'}")
+
+
+def cmd_tcp_sim(args: argparse.Namespace) -> int:
+    from exotraj.runtime.devices.tcp import TcpSimulator
+
+    sim = TcpSimulator.from_replay(args.replay, dataset=args.dataset, host=args.host, port=args.port,
+                                   duration_s=args.duration, loop=args.duration is not None,
+                                   connect_timeout_s=args.connect_timeout)
+    stats = sim.run()
+    print(json.dumps(stats) if args.json else
+          f"sent {stats['sent']} sensor frames, received {stats['torque_frames']} torque frames, "
+          f"max |torque| {stats['max_abs_torque_nm']:.3f} N m, rejected {stats['rx']}")
+    return 0 if stats["error"] is None else 1
