@@ -1,0 +1,108 @@
+"""``exotraj run`` / ``exotraj tcp-sim`` from the command line, and replay of the shared recording."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import numpy as np
+import pytest
+
+from exotraj.errors import ExotrajError
+
+
+def main(argv):
+    """The runtime commands as ``exotraj.cli.main`` runs them (one parser per call, errors -> 2).
+
+    (``exotraj.cli.build_parser`` cannot yet be called twice in one process: another command
+    module registers a global sub-parser once; the full CLI is exercised by a subprocess below.)
+    """
+    import argparse
+
+    from exotraj.commands import runtime
+
+    p = argparse.ArgumentParser(prog="exotraj")
+    runtime.register(p.add_subparsers(dest="command"))
+    args = p.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ExotrajError as e:
+        import sys
+
+        print(f"exotraj: error: {e}", file=sys.stderr)
+        return 2
+
+
+def test_run_replay_json(kang_file, tmp_path):
+    import subprocess
+    import sys
+
+    log = tmp_path / "run.parquet"
+    p = subprocess.run([sys.executable, "-m", "exotraj.cli", "run", "--model", "fake:extrapolate", "--device",
+                        f"replay:{kang_file}", "--duration", "8", "--controller", "mpc", "--latency", "0.004",
+                        "--log", str(log), "--json"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    for key in ("ticks", "deadline_misses", "tick_ms", "inference_ms", "late_predictions", "online_ade",
+                "max_abs_torque_nm", "safety_events"):
+        assert key in s
+    assert set(s["tick_ms"]) == {"p50", "p99", "max"} and set(s["online_ade"]) >= {"angle", "velocity", "combined"}
+    assert s["ticks"] == 1600 and s["safety_events"] == [] and s["late_predictions"] == 0
+    assert 0 < s["max_abs_torque_nm"] <= 15.0
+    from exotraj.runtime.log import read_log
+
+    df = read_log(log)
+    assert len(df) == 1600 and "hip_flexion_angle_l_rad" in df and "mpc_us" in df
+
+
+def test_replay_folder_loops_over_trials(kang_file):
+    from exotraj.runtime.devices import open_device
+
+    dev = open_device(f"replay:{kang_file.parent}", loop=True)
+    assert len(dev.trials) >= 2 and dev.sample_rate_hz == 200.0
+    sessions = {dev.read().session for _ in range(dev.n + 10)}
+    assert len(sessions) == len(dev.trials) + 1  # wrapped into the second pass
+
+
+def test_run_rejects_bad_inputs(tmp_path, capsys):
+    assert main(["run", "--model", "fake:nope", "--device", "replay:x"]) == 2
+    assert main(["run", "--model", "fake:extrapolate", "--device", f"replay:{tmp_path / 'missing.npy'}"]) == 2
+    (tmp_path / "x.csv").write_text("a\n1\n")
+    assert main(["run", "--model", "fake:extrapolate", "--device", f"replay:{tmp_path / 'x.csv'}"]) == 2
+    assert main(["run", "--model", str(tmp_path), "--device", "replay:x"]) == 2  # no model.pt
+    err = capsys.readouterr().err
+    assert "exotraj: error:" in err
+
+
+def test_backend_hook():
+    from exotraj.errors import ExotrajError
+    from exotraj.runtime.inference import make_inference_backend
+
+    with pytest.raises(ExotrajError, match="backend tensorrt not available"):
+        make_inference_backend("x", backend="tensorrt")
+
+
+def test_tcp_sim_command_against_run(kang_file, capsys):
+    from exotraj.runtime.devices.tcp import TcpDevice
+
+    dev = TcpDevice(port=0, accept_timeout_s=10)
+    port = dev.port
+    dev.close()  # free the port for `exotraj run`
+    out = {}
+
+    def sim():
+        out["rc"] = main(["tcp-sim", "--port", str(port), "--replay", str(kang_file), "--duration", "4",
+                          "--json", "--connect-timeout", "10"])
+
+    th = threading.Thread(target=sim)
+    th.start()
+    rc = main(["run", "--model", "fake:extrapolate", "--device", f"tcp:127.0.0.1:{port}", "--duration", "2",
+               "--controller", "pd", "--json", "--no-pin"])
+    th.join(15)
+    assert rc == 0 and out["rc"] == 0
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("{")]
+    run = next(json.loads(ln) for ln in lines if "ticks" in json.loads(ln))
+    sim_stats = next(json.loads(ln) for ln in lines if "sent" in json.loads(ln))
+    assert run["ticks"] == 400 and run["device"]["kind"] == "tcp"
+    assert sim_stats["torque_frames"] >= 390 and sim_stats["stopped_by_host"]
+    assert np.isfinite(run["max_abs_torque_nm"])
