@@ -199,3 +199,19 @@ def test_real_controllers_in_the_loop(gait_trial, name):
     assert np.abs(dev.torques[250:899]).max() > 0.05  # it assisted before the fault
     check_fade(lp, dev, 900)
     assert s["stage_ms"]["mpc"]["p50"] is not None
+
+
+def test_rearm_on_next_trial_when_configured(gait_trial):
+    from exotraj.runtime.fakes import synthetic_gait_trial
+
+    t2 = synthetic_gait_trial(duration_s=4.0, seed=2, name="second")
+    s, lp, dev = run([gait_trial, t2], faults=[ReplayFault("nan", FAULT_TICK)], rearm_on_session=True)
+    check_torque_invariants(lp, dev)
+    assert s["safety_events"][0] == {"tick": FAULT_TICK, "reason": s["safety_events"][0]["reason"]}
+    assert s["fault"] is None  # cleared at the second trial
+    n1 = len(gait_trial)
+    assert np.all(dev.torques[FAULT_TICK + 20:n1] == 0)
+    assert np.abs(dev.torques[n1 + 300:]).max() > 0.5  # assisting again in the second trial
+    # without the option the fault stays latched
+    s2, _, dev2 = run([gait_trial, t2], faults=[ReplayFault("nan", FAULT_TICK)])
+    assert s2["fault"].startswith("sensor_nan") and np.all(dev2.torques[FAULT_TICK + 20:] == 0)

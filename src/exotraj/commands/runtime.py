@@ -38,6 +38,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--max-torque", type=float, default=None, help="extra torque limit in N m (below 15 / 22)")
     r.add_argument("--rate-limit", type=float, default=500.0, help="torque rate limit in N m/s (default 500)")
     r.add_argument("--fade-ms", type=float, default=100.0, help="fade to zero on a fault within this (default 100)")
+    r.add_argument("--jump-rad", type=float, default=0.3,
+                   help="sensor-jump fault: a hip angle moving more than this in one step (default 0.3 rad)")
+    r.add_argument("--rearm-each-trial", action="store_true",
+                   help="replay: clear a latched fault at the next trial (each trial a fresh start)")
     r.add_argument("--stop-on-fault", action="store_true", help="end the run once a fault has faded torque out")
     r.add_argument("--inference-threads", type=int, default=1, help="torch threads for inference (default 1)")
     r.add_argument("--no-pin", action="store_true", help="do not pin the tick and inference threads to CPUs")
@@ -78,13 +82,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     is_tcp = args.device.startswith("tcp:")
     realtime = args.realtime or is_tcp
     safety = SafetyConfig(user_torque_nm=args.max_torque, rate_limit_nm_s=args.rate_limit,
-                          fade_s=args.fade_ms / 1000.0)
+                          fade_s=args.fade_ms / 1000.0, angle_jump_rad=args.jump_rad)
     cfg = RuntimeConfig(timing=timing, safety=safety, duration_s=args.duration, realtime=realtime,
                         controller=args.controller, inference_latency_s=args.latency, log_path=args.log,
-                        stop_on_fault=args.stop_on_fault, pin_cpus=not args.no_pin,
+                        stop_on_fault=args.stop_on_fault, rearm_on_session=args.rearm_each_trial, pin_cpus=not args.no_pin,
                         inference_threads=args.inference_threads, nfe=args.nfe)
     controller, cname = get_controller(args.controller, timing, None)
-    kw = {"accept_timeout_s": args.accept_timeout} if is_tcp else {}
+    kw = {"accept_timeout_s": args.accept_timeout} if is_tcp else {"max_duration_s": args.duration}
     device = open_device(args.device, dataset=args.dataset, loop=args.duration is not None, **kw)
     loop = RuntimeLoop(predictor, controller, device, cfg, controller_name=cname)
     if not args.json:

@@ -89,6 +89,9 @@ class RuntimeConfig:
     - ``controller`` / ``controller_config``: passed to ``make_controller``.
     - ``session_reset``: a new session in the sensor stream (the next trial of a replay) restarts
       calibration, observation and prediction (torque held at zero until predictions resume).
+    - ``rearm_on_session``: a latched fault (other than a stop request) is cleared at the next
+      session boundary of the stream, once torque has faded out: for replays of independent
+      trials, where a new trial is a fresh start; never on a real device's single session.
     - ``stop_on_fault``: after a latched fault has faded torque to zero, stop the loop (otherwise
       it keeps reading and logging with zero torque until the end).
     - ``switch_interval_s``: Python's GIL switch interval while the loop runs, so the I/O tick gets
@@ -108,6 +111,7 @@ class RuntimeConfig:
     log_flush_s: float = 1.0
     session_reset: bool = True
     stop_on_fault: bool = False
+    rearm_on_session: bool = False
     max_frame_backlog: int = 2
     switch_interval_s: float | None = 0.0002
     pin_cpus: bool = True

@@ -196,6 +196,8 @@ class RuntimeLoop:
             if new:
                 last_seq = frame.seq
                 if frame.session != session:
+                    if session is not None and self.cfg.rearm_on_session and safety.rearm(tick, f"session {frame.session}"):
+                        sched.exhausted = False
                     if session is not None and session_reset:
                         obs.reset()
                         sched.reset()

@@ -137,6 +137,17 @@ class SafetyLayer:
         elif len(self.events) < 100 and self.events[-1]["reason"].split(":")[0] != reason.split(":")[0]:
             self.events.append({"tick": int(tick), "reason": reason})
 
+    def rearm(self, tick: int, reason: str) -> bool:
+        """Clear a latched fault once it has faded out (a replay's next trial, if configured)."""
+        if self.fault_reason is None or self._fading or self.fault_reason.startswith("stop_requested"):
+            return False
+        self.event(tick, f"rearm after {self.fault_reason.split(':')[0]}: {reason}")
+        self.fault_reason = None
+        self._hold = True
+        self._prev_angle[:] = np.nan
+        self._last_new_tick = tick
+        return True
+
     def stop(self, tick: int, reason: str = "stop_requested") -> None:
         self.fault(tick, reason)
 

@@ -52,13 +52,14 @@ class Device(Protocol):
     def stats(self) -> dict: ...
 
 
-def open_device(spec: str, *, dataset: str | None = None, loop: bool = True, **kw) -> Device:
+def open_device(spec: str, *, dataset: str | None = None, loop: bool = True, max_duration_s: float | None = None,
+                **kw) -> Device:
     """``replay:PATH`` or ``tcp:HOST:PORT`` (see :mod:`.replay`, :mod:`.tcp`)."""
     kind, _, rest = spec.partition(":")
     if kind == "replay" and rest:
         from exotraj.runtime.devices.replay import ReplayDevice
 
-        return ReplayDevice.from_path(rest, dataset=dataset, loop=loop, **kw)
+        return ReplayDevice.from_path(rest, dataset=dataset, loop=loop, max_duration_s=max_duration_s, **kw)
     if kind == "tcp" and rest:
         from exotraj.runtime.devices.tcp import TcpDevice
 

@@ -49,8 +49,27 @@ def _guess_reader(path: Path) -> str | None:
     return None
 
 
-def load_trials(path: str | Path, dataset: str | None = None) -> list[Trial]:
-    """The trials a ``replay:PATH`` names (see the module doc)."""
+def _kang_files(p: Path) -> list[tuple[Path, str | None]]:
+    from exotraj.data.readers.hipexo_kang import _SUBJECT_RE, _data_dir
+
+    data = _data_dir(p)
+    out = []
+    for subj in sorted(d for d in data.iterdir() if d.is_dir() and _SUBJECT_RE.match(d.name)):
+        seen = set()
+        for f in sorted(subj.iterdir()):
+            stem = f.name.removesuffix(".gz")
+            if f.name.endswith((".npy", ".npy.gz")) and stem not in seen:
+                seen.add(stem)
+                out.append((f, subj.name))
+    return out
+
+
+def load_trials(path: str | Path, dataset: str | None = None, max_duration_s: float | None = None) -> list[Trial]:
+    """The trials a ``replay:PATH`` names (see the module doc).
+
+    ``max_duration_s``: a hipexo-kang folder is read only until this much recording is loaded
+    (a replay loops anyway), so a short run on the whole dataset starts quickly.
+    """
     from exotraj.data.readers import get_reader, load_dataset
     from exotraj.data.readers.hipexo_kang import read_file
 
@@ -86,6 +105,15 @@ def load_trials(path: str | Path, dataset: str | None = None) -> list[Trial]:
                 trials.append(read_file(f))
         return trials
     dataset = dataset or _guess_reader(p)
+    if dataset == "hipexo-kang" and max_duration_s is not None:
+        trials, total = [], 0.0
+        for f, subj in _kang_files(p):
+            trials.append(read_file(f, subj))
+            total += trials[-1].duration_s
+            if total >= max_duration_s:
+                break
+        if trials:
+            return trials
     if dataset is None:
         raise DataError(f"replay:{path}: cannot tell the dataset format of this folder; give --dataset NAME")
     return load_dataset(dataset, p)
@@ -127,8 +155,9 @@ class ReplayDevice:
         self._finished = False
 
     @classmethod
-    def from_path(cls, path: str, *, dataset: str | None = None, loop: bool = True, **kw) -> "ReplayDevice":
-        return cls(load_trials(path, dataset), loop=loop, source=str(path), **kw)
+    def from_path(cls, path: str, *, dataset: str | None = None, loop: bool = True,
+                  max_duration_s: float | None = None, **kw) -> "ReplayDevice":
+        return cls(load_trials(path, dataset, max_duration_s), loop=loop, source=str(path), **kw)
 
     def open(self) -> None:
         pass
