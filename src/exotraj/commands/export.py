@@ -29,14 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-verify", action="store_true", help="skip the PyTorch vs ONNX Runtime check")
     p.set_defaults(func=cmd_export)
 
-    from exotraj.commands import control as _c
-
-    get = getattr(_c, "get_bench_subparsers", None)
-    bench_sub = get(sub) if get else getattr(_c, "BENCH_SUB", None)
-    if bench_sub is None:
-        b = sub.add_parser("bench", help="benchmarks")
-        bench_sub = b.add_subparsers(dest="bench_command", metavar="BENCH_COMMAND")
-        _c.BENCH_SUB = bench_sub
+    bench_sub = _bench_subparsers(sub)
     q = bench_sub.add_parser("predictor", help="batch-1 latency: torch eager, torch inference mode, ONNX Runtime "
                                                 "(NFE 1, 3, 10 for flow models)")
     q.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
@@ -45,8 +38,35 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--runtimes", default="torch,torch_inference,onnx", help="comma-separated (default all three)")
     q.add_argument("--iters", type=int, default=300, help="timed calls per configuration (default 300)")
     q.add_argument("--warmup", type=int, default=30, help="untimed warm-up calls (default 30)")
+    q.add_argument("--torch-threads", type=int, default=1,
+                   help="torch.set_num_threads for the torch runtimes (default 1, as ORT's intra-op threads; 0: "
+                        "torch's default)")
     q.add_argument("--out", default=None, help="also write the JSON list to this file")
     q.set_defaults(func=cmd_bench_predictor)
+
+
+def _bench_subparsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """The sub-commands of THIS parser's ``bench`` (made by :mod:`exotraj.commands.control`, which
+    registers first; created here if absent). Looked up in ``sub`` itself rather than trusted from
+    ``control.BENCH_SUB``, a module global that outlives one parser."""
+    bench = sub.choices.get("bench")
+    if bench is None:
+        try:
+            from exotraj.commands import control as _c
+        except ModuleNotFoundError:
+            _c = None
+        get = getattr(_c, "get_bench_subparsers", None)
+        if get is not None and getattr(_c, "BENCH_SUB", None) is None:
+            return get(sub)
+        bench = sub.add_parser("bench", help="benchmarks")
+        bs = bench.add_subparsers(dest="bench_command", metavar="BENCH_COMMAND")
+        if _c is not None and getattr(_c, "BENCH_SUB", None) is None:
+            _c.BENCH_SUB = bs
+        return bs
+    for a in bench._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            return a
+    return bench.add_subparsers(dest="bench_command", metavar="BENCH_COMMAND")
 
 
 def verify_windows(model, dataset: str, root, subjects, n: int, preprocess: dict | None) -> np.ndarray:
@@ -115,7 +135,8 @@ def cmd_bench_predictor(args: argparse.Namespace) -> int:
     if args.iters < 10 or args.warmup < 0:
         raise ExotrajError("--iters must be >= 10 and --warmup >= 0")
     log = (lambda s: print(s, file=sys.stderr)) if args.json else None
-    rows = bench_run_dirs(args.run_dirs, nfes, runtimes, args.iters, args.warmup, log=log)
+    rows = bench_run_dirs(args.run_dirs, nfes, runtimes, args.iters, args.warmup, log=log,
+                          torch_threads=args.torch_threads or None)
     if args.out:
         from pathlib import Path
 

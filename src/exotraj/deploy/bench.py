@@ -151,16 +151,31 @@ def bench_model(model, nfes=None, runtimes=RUNTIMES, iters: int = 300, warmup: i
     return rows
 
 
-def bench_run_dirs(run_dirs, nfes=None, runtimes=RUNTIMES, iters: int = 300, warmup: int = 30, log=None) -> list[dict]:
+def bench_run_dirs(run_dirs, nfes=None, runtimes=RUNTIMES, iters: int = 300, warmup: int = 30, log=None,
+                   torch_threads: int | None = 1) -> list[dict]:
+    """Rows for every run dir, on this machine, in one process.
+
+    ``torch_threads``: ``torch.set_num_threads`` for the torch runtimes (default 1, like the ORT
+    session's one intra-op thread; measured here, 2 threads on this 2-core box under load made
+    batch-1 fastfm 30x slower: median 3 ms -> 100 ms); ``None`` keeps torch's default.
+    """
+    import torch
+
     from exotraj.models.registry import load_predictor
 
-    machine = machine_info()
-    rows = []
-    for rd in run_dirs:
-        model = load_predictor(rd)
-        for r in bench_model(model, nfes, runtimes, iters, warmup, label=str(rd), log=log):
-            r["machine"] = machine
-            rows.append(r)
+    old = torch.get_num_threads()
+    if torch_threads is not None:
+        torch.set_num_threads(int(torch_threads))
+    try:
+        machine = machine_info()
+        rows = []
+        for rd in run_dirs:
+            model = load_predictor(rd)
+            for r in bench_model(model, nfes, runtimes, iters, warmup, label=str(rd), log=log):
+                r["machine"] = machine
+                rows.append(r)
+    finally:
+        torch.set_num_threads(old)
     return rows
 
 
