@@ -106,3 +106,29 @@ def test_tcp_sim_command_against_run(kang_file, capsys):
     assert run["ticks"] == 400 and run["device"]["kind"] == "tcp"
     assert sim_stats["torque_frames"] >= 390 and sim_stats["stopped_by_host"]
     assert np.isfinite(run["max_abs_torque_nm"])
+
+
+def test_torch_backend_model_in_the_loop(gait_trial, tmp_path):
+    """A saved (untrained) cpu-preset model through make_inference_backend, in the loop with the MPC."""
+    pytest.importorskip("torch")
+    from exotraj.data.channels import FEATURE_PRESETS
+    from exotraj.data.preprocess import PreprocessConfig
+    from exotraj.models.registry import build_predictor, predictor_names, save_predictor
+    from exotraj.runtime.config import RuntimeConfig
+    from exotraj.runtime.controllers import get_controller
+    from exotraj.runtime.devices.replay import ReplayDevice
+    from exotraj.runtime.inference import make_inference_backend, preprocess_of
+    from exotraj.runtime.loop import RuntimeLoop
+
+    name = "lstm" if "lstm" in predictor_names() else predictor_names()[0]
+    model = build_predictor(name, "cpu", feature_names=FEATURE_PRESETS["kang-1imu"])
+    pre = PreprocessConfig(input_cutoff_hz=10.0)
+    save_predictor(model, tmp_path / "run", extra={"preprocess": pre.to_dict()})
+    p = make_inference_backend(tmp_path / "run")
+    assert preprocess_of(p) == pre
+    ctrl, _ = get_controller("mpc", p.timing)
+    lp = RuntimeLoop(p, ctrl, ReplayDevice([gait_trial], loop=False),
+                     RuntimeConfig(timing=p.timing, inference_latency_s=0.004, duration_s=3.0))
+    s = lp.run()
+    assert s["ticks"] == 600 and s["predictions"] > 50 and s["fault"] is None
+    assert s["inference_ms"]["p50"] > 0 and s["online_ade"]["predictions"] > 0

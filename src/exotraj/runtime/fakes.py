@@ -22,6 +22,8 @@ class ExtrapolatingPredictor:
     ``nan_at`` returns NaN on that call index.
     """
 
+    needs_warmup = False  # call indices of the test hooks count from the loop's first request
+
     def __init__(self, timing: Timing | None = None, feature_names=None, latency_s=None,
                  raise_at: int | None = None, nan_at: int | None = None, damping_s: float = 0.1) -> None:
         self.timing = timing or Timing()

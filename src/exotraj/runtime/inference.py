@@ -40,13 +40,19 @@ class PredictorLike(Protocol):
 
 
 def make_inference_backend(model_path_or_run_dir, backend: str = "torch") -> PredictorLike:
-    """A predictor for the run-time loop. ``torch``: :func:`exotraj.models.registry.load_predictor`."""
+    """A predictor for the run-time loop. ``torch``: the model saved in RUN_DIR/model.pt (as
+    :func:`exotraj.models.registry.load_predictor`), with its pre-processing attached as
+    ``preprocess`` so the observation buffer builds inputs the way training did."""
     if backend == "torch":
         try:
-            from exotraj.models.registry import load_predictor
+            from exotraj.models.registry import predictor_from_payload, read_payload
         except ModuleNotFoundError as e:
             raise ExotrajError(f"the torch backend needs exotraj.models.registry ({e})") from None
-        return load_predictor(model_path_or_run_dir)
+        payload = read_payload(model_path_or_run_dir)
+        model = predictor_from_payload(payload, str(model_path_or_run_dir))
+        if getattr(model, "preprocess", None) is None and isinstance(payload.get("preprocess"), dict):
+            model.preprocess = PreprocessConfig.from_dict(payload["preprocess"])  # the observation's recipe
+        return model
     raise ExotrajError(f"backend {backend} not available")
 
 
@@ -63,6 +69,19 @@ def preprocess_of(predictor) -> PreprocessConfig:
     if isinstance(cand, dict):
         return PreprocessConfig.from_dict(cand)
     return PreprocessConfig()
+
+
+def set_torch_threads(n: int | None) -> None:
+    """torch intra-op threads, if torch is in use (a torch predictor has imported it; never import it here).
+
+    On a 2-core machine the default (all cores) competes with the I/O tick and, measured here under
+    load, made one batch-1 prediction 20x slower than one thread did."""
+    torch = sys.modules.get("torch")
+    if n is not None and torch is not None:
+        try:
+            torch.set_num_threads(n)
+        except Exception:
+            pass
 
 
 @dataclass
@@ -158,12 +177,7 @@ class ThreadedInference:
         self.crash: str | None = None
 
     def start(self) -> None:
-        torch = sys.modules.get("torch")  # only a torch predictor has imported it; never import it here
-        if self.threads is not None and torch is not None:
-            try:
-                torch.set_num_threads(self.threads)
-            except Exception:
-                pass
+        set_torch_threads(self.threads)
         self._thread.start()
 
     def stop(self, timeout: float = 2.0) -> None:

@@ -22,7 +22,7 @@ from exotraj.errors import ConfigError
 from exotraj.runtime.clock import Clock, Deadlines, FakeClock, MonotonicClock
 from exotraj.runtime.config import RuntimeConfig
 from exotraj.runtime.inference import (InferenceResult, PredictorLike, ThreadedInference, VirtualInference,
-                                       preprocess_of)
+                                       preprocess_of, set_torch_threads)
 from exotraj.runtime.log import LogWriter, TickRecorder
 from exotraj.runtime.observation import ObservationBuffer
 from exotraj.runtime.safety import SafetyLayer
@@ -110,8 +110,9 @@ class RuntimeLoop:
 
         cfg = self.cfg
         n_ticks = None if cfg.duration_s is None else int(round(cfg.duration_s / self.timing.dt))
-        if not self.clock.virtual:
-            self._warmup()
+        set_torch_threads(cfg.inference_threads)
+        if getattr(self.predictor, "needs_warmup", True):
+            self._warmup()  # first calls of a torch model are slow: not inside the loop
         old_switch = sys.getswitchinterval()
         old_aff = os.sched_getaffinity(0) if self._tick_cpus else None
         try:
