@@ -119,3 +119,35 @@ def test_learns_small_task(name):
     after = validation_loss(m, val_ws, rows, "cpu")
     assert after < 0.3 * baseline, (name, before, after, baseline)
     assert s["best_val"] == pytest.approx(after, rel=1e-5)
+
+
+def test_trajectory_patch_tokens():
+    m = build_predictor("fastfm", "cpu", TIMING, FEATURES, **{**TINY["fastfm"], "traj_patch": 4})
+    assert m.net.dec_pos.shape[1] == TIMING.pred_steps // 4
+    obs = torch.randn(2, TIMING.obs_steps, len(FEATURES))
+    assert m(obs).shape == (2, TIMING.pred_steps, 4)
+    loss, _ = m.loss(obs, torch.randn(2, TIMING.pred_steps, 4))
+    loss.backward()
+    with pytest.raises(ConfigError):
+        build_predictor("fastfm", "cpu", TIMING, FEATURES, **{**TINY["fastfm"], "traj_patch": 3})
+
+
+def test_t_in_encoder_variant_recomputes_encoder():
+    m = make("fastfm")
+    m2 = build_predictor("fastfm", "cpu", TIMING, FEATURES, **{**TINY["fastfm"], "t_in": "encoder", "nfe": 3})
+    calls = {"n": 0}
+    orig = m2.net.encode
+
+    def counting(*a, **k):
+        calls["n"] += 1
+        return orig(*a, **k)
+
+    m2.net.encode = counting
+    m2(torch.randn(2, TIMING.obs_steps, len(FEATURES)))
+    assert calls["n"] == 3                      # once per Euler step
+    m.nfe = 3
+    enc = m.net.encode
+    cnt = {"n": 0}
+    m.net.encode = lambda *a, **k: (cnt.__setitem__("n", cnt["n"] + 1), enc(*a, **k))[1]
+    m(torch.randn(2, TIMING.obs_steps, len(FEATURES)))
+    assert cnt["n"] == 1                        # t in the decoder: encode once per prediction

@@ -42,6 +42,7 @@ class FlowConfig(_Cfg):
     recomputed at every Euler step and for both loss terms) or ``"decoder"`` (t added to the
     trajectory tokens; the encoder runs once per prediction / training step).
     ``patch``: observation steps per encoder token (1 = the paper's per-step tokens).
+    ``traj_patch``: trajectory steps per decoder token (1 = the paper's T_p tokens; must divide T_p).
     ``alpha``: weight of the one-step term (0 = plain flow matching).
     ``nfe``: default number of Euler steps at inference.
     ``t_loc``, ``t_scale``: logit-normal t sampling, sigmoid(N(t_loc, t_scale^2)).
@@ -59,9 +60,10 @@ class FlowConfig(_Cfg):
     nfe: int = 1
     t_loc: float = 0.0
     t_scale: float = 1.0
+    traj_patch: int = 1
 
     def __post_init__(self):
-        _pos_int(self, "d_model", "n_heads", "enc_layers", "dec_layers", "d_ff", "patch", "nfe")
+        _pos_int(self, "d_model", "n_heads", "enc_layers", "dec_layers", "d_ff", "patch", "nfe", "traj_patch")
         _unit(self, "dropout")
         if self.d_model % self.n_heads:
             raise ConfigError(f"FlowConfig.d_model ({self.d_model}) must be divisible by n_heads ({self.n_heads})")

@@ -27,20 +27,26 @@ class EncoderDecoderNet(nn.Module):
 
     def __init__(self, n_features: int, obs_steps: int, pred_steps: int, d_model: int, n_heads: int,
                  enc_layers: int, dec_layers: int, d_ff: int, dropout: float, patch: int,
-                 t_in: str | None):
+                 t_in: str | None, traj_patch: int = 1):
         super().__init__()
+        if pred_steps % traj_patch:
+            from exotraj.errors import ConfigError
+
+            raise ConfigError(f"traj_patch ({traj_patch}) must divide T_p ({pred_steps})")
         self.t_in = t_in
         self.pred_steps = pred_steps
+        self.q = traj_patch
+        n_dec = pred_steps // traj_patch
         self.embed = PatchEmbed(n_features, obs_steps, patch, d_model)
         self.t_embed = TimeEmbed(d_model) if t_in else None
         self.enc = nn.ModuleList(EncoderLayer(d_model, n_heads, d_ff, dropout) for _ in range(enc_layers))
         self.enc_norm = nn.LayerNorm(d_model)
-        self.traj_in = nn.Linear(4, d_model) if t_in else None
-        self.dec_pos = nn.Parameter(torch.randn(1, pred_steps, d_model) * 0.02)
+        self.traj_in = nn.Linear(4 * traj_patch, d_model) if t_in else None
+        self.dec_pos = nn.Parameter(torch.randn(1, n_dec, d_model) * 0.02)
         self.dec = nn.ModuleList(DecoderLayer(d_model, n_heads, d_ff, dropout) for _ in range(dec_layers))
         self.out_norm = nn.LayerNorm(d_model)
-        self.out = nn.Linear(d_model, 4)
-        self.register_buffer("mask", causal_mask(pred_steps), persistent=False)
+        self.out = nn.Linear(d_model, 4 * traj_patch)
+        self.register_buffer("mask", causal_mask(n_dec), persistent=False)
 
     def encode(self, obs: Tensor, t: Tensor | None = None) -> Tensor:
         h = self.embed(obs)
@@ -55,13 +61,13 @@ class EncoderDecoderNet(nn.Module):
             h = self.dec_pos.expand(c.shape[0], -1, -1)
             mask = None
         else:
-            h = self.traj_in(x) + self.dec_pos
+            h = self.traj_in(x.reshape(x.shape[0], -1, 4 * self.q)) + self.dec_pos
             mask = self.mask
             if self.t_in == "decoder":
                 h = h + self.t_embed(t)[:, None, :]
         for layer in self.dec:
             h = layer(h, c, mask)
-        return self.out(self.out_norm(h))
+        return self.out(self.out_norm(h)).reshape(h.shape[0], self.pred_steps, 4)
 
 
 class FlowPredictor(Predictor):
@@ -73,7 +79,8 @@ class FlowPredictor(Predictor):
         super().__init__(config, timing, feature_names, normalizer)
         c = config
         self.net = EncoderDecoderNet(self.n_features, timing.obs_steps, timing.pred_steps, c.d_model, c.n_heads,
-                                     c.enc_layers, c.dec_layers, c.d_ff, c.dropout, c.patch, c.t_in)
+                                     c.enc_layers, c.dec_layers, c.d_ff, c.dropout, c.patch, c.t_in,
+                                     c.traj_patch)
         self.nfe = c.nfe
 
     def velocity_fn(self, obs_norm: Tensor) -> flow.VelocityFn:
