@@ -132,3 +132,32 @@ def test_torch_backend_model_in_the_loop(gait_trial, tmp_path):
     s = lp.run()
     assert s["ticks"] == 600 and s["predictions"] > 50 and s["fault"] is None
     assert s["inference_ms"]["p50"] > 0 and s["online_ade"]["predictions"] > 0
+
+
+def test_process_inference_matches_in_process(tmp_path):
+    pytest.importorskip("torch")
+    import time
+
+    from exotraj.data.channels import FEATURE_PRESETS
+    from exotraj.models.registry import build_predictor, save_predictor
+    from exotraj.runtime.clock import MonotonicClock
+    from exotraj.runtime.inference import ProcessInference, make_inference_backend
+
+    save_predictor(build_predictor("lstm", "cpu", feature_names=FEATURE_PRESETS["kang-1imu"]), tmp_path / "run")
+    p = make_inference_backend(tmp_path / "run")
+    inf = ProcessInference(p, MonotonicClock(), p.exotraj_source, threads=1)
+    inf.start()
+    try:
+        obs = np.random.default_rng(0).normal(size=(250, 10)).astype(np.float32)
+        assert inf.submit(7, 123, obs) and not inf.submit(8, 124, obs)  # one in flight
+        r = None
+        t_end = time.monotonic() + 30
+        while r is None and time.monotonic() < t_end:
+            r = inf.poll()
+            time.sleep(0.001)
+        assert r is not None and r.error is None and (r.req_id, r.base_tick) == (7, 123)
+        np.testing.assert_allclose(r.pred, p.predict(obs[None])[0], rtol=1e-4, atol=1e-5)
+        assert inf.alive and not inf.busy
+    finally:
+        inf.stop()
+    assert not inf.alive

@@ -44,6 +44,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="replay: clear a latched fault at the next trial (each trial a fresh start)")
     r.add_argument("--stop-on-fault", action="store_true", help="end the run once a fault has faded torque out")
     r.add_argument("--inference-threads", type=int, default=1, help="torch threads for inference (default 1)")
+    r.add_argument("--rt-priority", type=int, default=None,
+                   help="SCHED_FIFO priority (1-99) for the I/O tick thread, where permitted (Linux)")
+    r.add_argument("--inference-in-thread", action="store_true",
+                   help="run inference in a thread of this process (default: its own process on the real clock)")
     r.add_argument("--no-pin", action="store_true", help="do not pin the tick and inference threads to CPUs")
     r.add_argument("--accept-timeout", type=float, default=30.0, help="tcp: seconds to wait for the connection")
     r.set_defaults(func=cmd_run)
@@ -86,7 +90,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     cfg = RuntimeConfig(timing=timing, safety=safety, duration_s=args.duration, realtime=realtime,
                         controller=args.controller, inference_latency_s=args.latency, log_path=args.log,
                         stop_on_fault=args.stop_on_fault, rearm_on_session=args.rearm_each_trial, pin_cpus=not args.no_pin,
-                        inference_threads=args.inference_threads, nfe=args.nfe)
+                        inference_threads=args.inference_threads, nfe=args.nfe, rt_priority=args.rt_priority,
+                        inference_process=not args.inference_in_thread)
     controller, cname = get_controller(args.controller, timing, None)
     kw = {"accept_timeout_s": args.accept_timeout} if is_tcp else {"max_duration_s": args.duration}
     device = open_device(args.device, dataset=args.dataset, loop=args.duration is not None, **kw)

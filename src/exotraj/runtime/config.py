@@ -97,6 +97,10 @@ class RuntimeConfig:
     - ``switch_interval_s``: Python's GIL switch interval while the loop runs, so the I/O tick gets
       the interpreter back quickly from the inference thread.
     - ``pin_cpus``: pin the tick thread to CPU 0 and inference to the others, where supported.
+    - ``inference_process``: on the real clock, run inference in its own process (when the model
+      can be loaded again by path), so the tick never shares the interpreter lock with it.
+    - ``rt_priority``: run the tick thread under SCHED_FIFO at this priority (1-99) where the OS
+      allows it (Linux, privileges); None: normal scheduling. Restored when the run ends.
     - ``inference_threads``: torch intra-op threads in the inference worker (None: leave as is).
     """
 
@@ -116,6 +120,8 @@ class RuntimeConfig:
     switch_interval_s: float | None = 0.0002
     pin_cpus: bool = True
     inference_threads: int | None = 1
+    rt_priority: int | None = None
+    inference_process: bool = True
     noise: str = "zero"
     nfe: int | None = None
 
@@ -134,6 +140,8 @@ class RuntimeConfig:
         if self.inference_threads is not None and (not isinstance(self.inference_threads, int)
                                                    or self.inference_threads < 1):
             raise ConfigError(f"inference_threads must be an integer >= 1 or None, got {self.inference_threads!r}")
+        if self.rt_priority is not None and (not isinstance(self.rt_priority, int) or not 1 <= self.rt_priority <= 99):
+            raise ConfigError(f"rt_priority must be an integer in 1..99 or None, got {self.rt_priority!r}")
         if self.log_path is not None and not str(self.log_path).endswith((".parquet", ".csv")):
             raise ConfigError(f"log path must end in .parquet or .csv, got {self.log_path!r}")
 

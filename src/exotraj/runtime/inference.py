@@ -52,6 +52,7 @@ def make_inference_backend(model_path_or_run_dir, backend: str = "torch") -> Pre
         model = predictor_from_payload(payload, str(model_path_or_run_dir))
         if getattr(model, "preprocess", None) is None and isinstance(payload.get("preprocess"), dict):
             model.preprocess = PreprocessConfig.from_dict(payload["preprocess"])  # the observation's recipe
+        model.exotraj_source = (str(model_path_or_run_dir), backend)  # to load it again in a worker process
         return model
     raise ExotrajError(f"backend {backend} not available")
 
@@ -230,3 +231,134 @@ class ThreadedInference:
         except BaseException as e:  # the worker itself died: the loop sees alive == False
             self.crash = f"{type(e).__name__}: {e}"
             raise
+
+
+def _process_main(conn, spec, obs_name, obs_shape, pred_name, pred_shape, threads, cpus, nfe, noise) -> None:
+    """The inference process: load the model, warm it up, then serve one request at a time."""
+    from multiprocessing import shared_memory
+
+    try:
+        if cpus and hasattr(os, "sched_setaffinity"):
+            try:
+                os.sched_setaffinity(0, cpus)
+            except OSError:
+                pass
+        predictor = make_inference_backend(*spec)
+        set_torch_threads(threads)
+        shm_o = shared_memory.SharedMemory(name=obs_name)
+        shm_p = shared_memory.SharedMemory(name=pred_name)
+        obs = np.ndarray(obs_shape, dtype=np.float32, buffer=shm_o.buf)
+        pred_out = np.ndarray(pred_shape, dtype=np.float64, buffer=shm_p.buf)
+        for _ in range(3):
+            predictor.predict(np.zeros((1, *obs_shape), dtype=np.float32), nfe=nfe, noise=noise)
+        conn.send(("ready", None))
+    except Exception as e:
+        conn.send(("error", f"{type(e).__name__}: {e}"))
+        return
+    try:
+        while True:
+            msg = conn.recv()
+            if msg is None:
+                break
+            req_id, base = msg
+            w0 = time.perf_counter_ns()
+            err = None
+            try:
+                pred_out[:] = _run_predict(predictor, obs, nfe, noise)
+            except Exception as e:
+                err = f"{type(e).__name__}: {e}"
+            conn.send((req_id, base, time.perf_counter_ns() - w0, err))
+    except (EOFError, OSError, KeyboardInterrupt):
+        pass
+    finally:
+        del obs, pred_out
+        shm_o.close()
+        shm_p.close()
+
+
+class ProcessInference:
+    """Inference in a separate process (spawned), so the I/O tick never shares the interpreter
+    lock with the model: the request and the result travel through shared memory, the signals
+    through a pipe that the tick only polls. Needs a model that can be loaded again by path
+    (``source`` = ``(run_dir, backend)``, set by :func:`make_inference_backend`)."""
+
+    def __init__(self, predictor: PredictorLike, clock: Clock, source: tuple, nfe: int | None = None,
+                 noise: str = "zero", threads: int | None = None, cpus: set[int] | None = None,
+                 start_timeout_s: float = 120.0) -> None:
+        import multiprocessing as mp
+        from multiprocessing import shared_memory
+
+        self.clock = clock
+        self.timing = predictor.timing
+        self.obs_shape = (predictor.timing.obs_steps, len(predictor.feature_names))
+        self.pred_shape = (predictor.timing.pred_steps, 4)
+        self._shm_o = shared_memory.SharedMemory(create=True, size=int(np.prod(self.obs_shape)) * 4)
+        self._shm_p = shared_memory.SharedMemory(create=True, size=int(np.prod(self.pred_shape)) * 8)
+        self._obs = np.ndarray(self.obs_shape, dtype=np.float32, buffer=self._shm_o.buf)
+        self._pred = np.ndarray(self.pred_shape, dtype=np.float64, buffer=self._shm_p.buf)
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_process_main, name="exotraj-inference",
+                                 args=(child, tuple(source), self._shm_o.name, self.obs_shape, self._shm_p.name,
+                                       self.pred_shape, threads, cpus, nfe, noise), daemon=True)
+        self.start_timeout_s = start_timeout_s
+        self._busy = False
+        self._submit_ns = 0
+        self.crash: str | None = None
+
+    def start(self) -> None:
+        self._proc.start()
+        if not self._conn.poll(self.start_timeout_s):
+            self.stop()
+            raise ExotrajError(f"inference process did not start within {self.start_timeout_s:.0f} s")
+        kind, msg = self._conn.recv()
+        if kind != "ready":
+            self.stop()
+            raise ExotrajError(f"inference process failed to start: {msg}")
+
+    def stop(self, timeout: float = 5.0) -> None:
+        try:
+            self._conn.send(None)
+        except (OSError, ValueError):
+            pass
+        self._proc.join(timeout)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout)
+        del self._obs, self._pred
+        for shm in (self._shm_o, self._shm_p):
+            try:
+                shm.close()
+                shm.unlink()
+            except (FileNotFoundError, OSError):
+                pass
+
+    @property
+    def alive(self) -> bool:
+        return self._proc.is_alive()
+
+    @property
+    def busy(self) -> bool:
+        return self._busy
+
+    def submit(self, req_id: int, base_tick: int, obs: np.ndarray) -> bool:
+        if self._busy:
+            return False
+        np.copyto(self._obs, obs)
+        self._busy = True
+        self._submit_ns = self.clock.now_ns()
+        self._conn.send((req_id, base_tick))
+        return True
+
+    def poll(self) -> InferenceResult | None:
+        if not self._busy or not self._conn.poll():
+            return None
+        try:
+            req_id, base, compute_ns, err = self._conn.recv()
+        except (EOFError, OSError) as e:
+            self._busy = False
+            return InferenceResult(-1, -1, None, self._submit_ns, self.clock.now_ns(), 0,
+                                   f"inference process lost ({type(e).__name__})")
+        self._busy = False
+        pred = None if err else self._pred.copy()
+        return InferenceResult(req_id, base, pred, self._submit_ns, self.clock.now_ns(), compute_ns, err)

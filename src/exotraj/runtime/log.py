@@ -51,8 +51,24 @@ class LogWriter:
             self._schema = pa.schema([(c, pa.float64()) for c in self.columns])
             self._sink = pa.OSFile(str(journal_path(self.path)), "wb")
             self._w = pa.ipc.new_stream(self._sink, self._schema)
+        # Warm the write path now: first calls import and initialise lazily, holding the interpreter
+        # lock for tens of ms, which must not happen while the loop runs.
+        self._warm()
         self._thread = threading.Thread(target=self._work, name="exotraj-log", daemon=True)
         self._thread.start()
+
+    def _warm(self) -> None:
+        import io
+
+        one = np.zeros((1, len(self.columns)))
+        if self.kind == "csv":
+            np.savetxt(io.StringIO(), one, fmt="%.9g", delimiter=",")
+        else:
+            import pyarrow as pa
+
+            self._w.write_batch(pa.RecordBatch.from_arrays([pa.array(one[:0, j]) for j in range(one.shape[1])],
+                                                           schema=self._schema))
+            self._sink.flush()
 
     def put(self, chunk: np.ndarray) -> None:
         self._q.put_nowait(chunk)

@@ -22,7 +22,7 @@ from exotraj.errors import ConfigError
 from exotraj.runtime.clock import Clock, Deadlines, FakeClock, MonotonicClock
 from exotraj.runtime.config import RuntimeConfig
 from exotraj.runtime.inference import (InferenceResult, PredictorLike, ThreadedInference, VirtualInference,
-                                       preprocess_of, set_torch_threads)
+                                       ProcessInference, preprocess_of, set_torch_threads)
 from exotraj.runtime.log import LogWriter, TickRecorder
 from exotraj.runtime.observation import ObservationBuffer
 from exotraj.runtime.safety import SafetyLayer
@@ -71,6 +71,9 @@ class RuntimeLoop:
         if inference is None:
             if self.clock.virtual:
                 inference = VirtualInference(predictor, self.clock, cfg.inference_latency_s, cfg.nfe, cfg.noise)
+            elif cfg.inference_process and getattr(predictor, "exotraj_source", None):
+                inference = ProcessInference(predictor, self.clock, predictor.exotraj_source, cfg.nfe, cfg.noise,
+                                             cfg.inference_threads, cpus_infer)
             else:
                 inference = ThreadedInference(predictor, self.clock, cfg.nfe, cfg.noise, cfg.inference_threads,
                                               cpus_infer)
@@ -90,6 +93,7 @@ class RuntimeLoop:
         self._req_id = 0
         self._pending_since = 0
         self.wall_s = 0.0
+        self.rt_priority_applied: bool | None = None
         self.deadlines: Deadlines | None = None
 
     def request_stop(self) -> None:
@@ -111,9 +115,10 @@ class RuntimeLoop:
         cfg = self.cfg
         n_ticks = None if cfg.duration_s is None else int(round(cfg.duration_s / self.timing.dt))
         set_torch_threads(cfg.inference_threads)
-        if getattr(self.predictor, "needs_warmup", True):
+        if getattr(self.predictor, "needs_warmup", True) and not isinstance(self.inference, ProcessInference):
             self._warmup()  # first calls of a torch model are slow: not inside the loop
         old_switch = sys.getswitchinterval()
+        old_sched = None
         old_aff = os.sched_getaffinity(0) if self._tick_cpus else None
         try:
             if cfg.switch_interval_s is not None:
@@ -123,8 +128,15 @@ class RuntimeLoop:
                     os.sched_setaffinity(0, self._tick_cpus)
                 except OSError:
                     pass
+            if cfg.rt_priority and cfg.realtime and hasattr(os, "sched_setscheduler"):
+                try:
+                    old_sched = (os.sched_getscheduler(0), os.sched_getparam(0))
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.rt_priority))
+                    self.rt_priority_applied = True
+                except OSError:
+                    self.rt_priority_applied = False
+            self.inference.start()  # (a worker process loads and warms up the model here)
             self.device.open()
-            self.inference.start()
             if hasattr(self.controller, "reset"):
                 self.controller.reset()
             gc.collect()
@@ -139,6 +151,11 @@ class RuntimeLoop:
                     self._stop_flag = True  # fade out, then stop
             self.wall_s = time.perf_counter() - w0
         finally:
+            if old_sched is not None:
+                try:
+                    os.sched_setscheduler(0, old_sched[0], old_sched[1])
+                except OSError:
+                    pass
             gc.unfreeze()
             sys.setswitchinterval(old_switch)
             if old_aff:

@@ -111,6 +111,7 @@ def summarize(loop) -> dict:
         "stop_reason": loop.stop_reason,
         "repeated_samples": loop.repeated_samples,
         "controller": loop.controller_name,
+        "rt_priority_applied": loop.rt_priority_applied,
         "device": loop.device.stats() if hasattr(loop.device, "stats") else {},
         "timing": loop.timing.to_dict(),
     }
