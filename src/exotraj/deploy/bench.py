@@ -49,11 +49,19 @@ def machine_info() -> dict:
         load = os.getloadavg()[0]
     except OSError:
         load = None
+    try:  # SCHED_FIFO / SCHED_RR when run under e.g. `chrt -f 10` (as a real-time loop would)
+        pol = os.sched_getscheduler(0)
+        sched = {getattr(os, n): n for n in ("SCHED_OTHER", "SCHED_FIFO", "SCHED_RR", "SCHED_BATCH", "SCHED_IDLE")
+                 if hasattr(os, n)}.get(pol, str(pol))
+        if sched in ("SCHED_FIFO", "SCHED_RR"):
+            sched += f" priority {os.sched_getparam(0).sched_priority}"
+    except (AttributeError, OSError):
+        sched = None
     u = platform.uname()
     return {"cpu": cpu, "cpu_count": os.cpu_count(), "cpus_available": n_avail,
             "uname": f"{u.system} {u.release} {u.machine}", "python": platform.python_version(),
             "torch": torch.__version__, "torch_threads": torch.get_num_threads(), "onnxruntime": ort.__version__,
-            "load_avg_1min": None if load is None else round(load, 2)}
+            "load_avg_1min": None if load is None else round(load, 2), "scheduler": sched}
 
 
 def time_fn(fn, iters: int = 300, warmup: int = 30) -> dict:
@@ -190,7 +198,7 @@ def markdown_table(rows: list[dict]) -> str:
         lines.append("")
         lines.append(f"Machine: {m['cpu']} ({m['cpus_available']} of {m['cpu_count']} CPUs), {m['uname']}, "
                      f"torch {m['torch']} ({m['torch_threads']} threads), onnxruntime {m['onnxruntime']}, "
-                     f"load average {m['load_avg_1min']}; batch 1, median and p99 over {rows[0]['iters']} calls "
+                     f"load average {m['load_avg_1min']}, scheduler {m.get('scheduler')}; batch 1, median and p99 over {rows[0]['iters']} calls "
                      f"after {rows[0]['warmup']} warm-up calls.")
     return "\n".join(lines)
 

@@ -9,20 +9,37 @@ T_o, T_p or dt. It then offers the torch predictor's interface: ``timing``, ``fe
 ``name``, ``nfe``, ``is_flow``, ``predict(obs, nfe=None, noise="zero"|"sample", k=1)``. The NFE is
 fixed at export time: asking for another raises (re-export with ``exotraj export --nfe N``).
 
-Session options, tuned for batch-1 latency on this 2-core box (ORT 1.32, cpu-preset fastfm
-NFE 1, 10 features, T_o 250, T_p 40; ``exotraj.deploy.ort_backend.tune`` re-measures them):
+Session options, tuned for batch-1 latency on this 2-core box (Intel Xeon, 2 vCPUs, ORT 1.32;
+cpu-preset fastfm NFE 1, F 10, T_o 250, T_p 40; ``exotraj.deploy.bench.tune_session`` re-measures;
+medians of 3 interleaved rounds of 1000 ``predict`` calls; "load" = SCHED_OTHER with other jobs
+at load average ~7, "RT" = the same under ``chrt -f 10``, load average ~4):
 
-====================================  =================  ============
-option                                 median / p99 ms    (3000 runs)
-====================================  =================  ============
-intra_op 1, spinning off, run          see docs/deploy.md
-====================================  =================  ============
+=======  ========  =========  ================  ===================  ==================
+threads  spinning  iobinding  batch-1 override  load: median / p99   RT: median / p99
+=======  ========  =========  ================  ===================  ==================
+1        off       off        on                1.015 / 12.1 ms      0.699 / 0.909 ms
+1        off       on         on                0.964 / 12.6 ms      0.760 / 1.009 ms
+1        on        off        on                0.971 / 11.3 ms      0.769 / 1.065 ms
+1        on        on         on                0.930 / 9.4 ms       0.792 / 0.986 ms
+2        off       off        on                1.713 / 10.2 ms      1.022 / 1.361 ms
+2        off       on         on                1.715 / 15.1 ms      0.988 / 1.216 ms
+2        on        off        on                1.335 / 28.3 ms      0.900 / 1.157 ms
+2        on        on         on                1.255 / 26.6 ms      0.903 / 1.017 ms
+1        off       off        off               1.244 / 10.6 ms      0.756 / 1.154 ms
+1        off       on         off               1.162 / 13.4 ms      0.650 / 1.047 ms
+=======  ========  =========  ================  ===================  ==================
 
-The chosen defaults (``DEFAULT_SESSION``) and the measured numbers are in ``docs/deploy.md``
-("ONNX Runtime backend"): ``GraphOptimizationLevel.ORT_ENABLE_ALL``, ``ORT_SEQUENTIAL``,
-``inter_op_num_threads = 1``, ``intra_op_num_threads`` and ``session.intra_op.allow_spinning``
-as measured, and the batch-1 call path (``run_with_iobinding`` on pre-bound, pre-allocated input
-and output buffers, or plain ``run`` with pre-allocated inputs) as measured.
+Chosen (``DEFAULT_SESSION``): ``ORT_ENABLE_ALL``, ``ORT_SEQUENTIAL``, inter-op 1 thread;
+intra-op threads ``"auto"`` = 1 for models up to 1 M parameters (2 threads: 1.3-1.8x slower on
+the cpu preset) and min(2, CPUs) above (paper-size fastfm, 6.6 M: 26 ms on 1 thread, 17 ms on
+2); spinning off (no effect with one thread; with two it lowers the median but doubles p99 under
+load and burns the core that the I/O and MPC workers need); the batch-1 session fixes the free
+``batch`` dimension to 1 so ORT folds the shape computations (289 -> 185 nodes; -20 % median
+under load, within noise under RT; other batch sizes use a second session made on first use);
+``run_with_iobinding`` over OrtValues bound once on pre-allocated input/output buffers (-5 %
+under load, within noise under RT; kept as it is never slower beyond noise). The p99 under load
+is the OS scheduler (every configuration 9-28 ms), not ORT: run the runtime's inference worker
+at real-time priority, as the RT column does.
 """
 
 from __future__ import annotations
@@ -39,7 +56,15 @@ from exotraj.timing import Timing
 NOISE_MODES = ("zero", "sample")
 
 #: batch-1 latency defaults, chosen by measurement (module docstring, docs/deploy.md)
-DEFAULT_SESSION = dict(intra_op_threads=1, allow_spinning=False, use_iobinding=True, batch1_override=True)
+DEFAULT_SESSION = dict(intra_op_threads="auto", allow_spinning=False, use_iobinding=True, batch1_override=True)
+#: "auto" threads: 1 up to this many parameters (cpu presets, ~0.2 M), else min(2, CPUs)
+AUTO_THREADS_MAX_PARAMS = 1_000_000
+
+
+def auto_threads(n_params: int) -> int:
+    """Measured here at batch 1: cpu-preset fastfm (0.19 M) 0.70 ms on 1 thread vs 1.0 ms on 2;
+    paper-size fastfm (6.6 M) 26 ms on 1 thread vs 17 ms on 2."""
+    return 1 if n_params <= AUTO_THREADS_MAX_PARAMS else max(1, min(2, os.cpu_count() or 1))
 
 
 def session_options(intra_op_threads: int | None = 1, allow_spinning: bool = False, profile: str | None = None):
@@ -92,7 +117,8 @@ class OnnxPredictor:
 
     def __init__(self, path: str | Path, expect_feature_names=None, expect_n_features: int | None = None,
                  expect_obs_steps: int | None = None, expect_pred_steps: int | None = None,
-                 expect_timing: Timing | None = None, intra_op_threads: int | None = DEFAULT_SESSION["intra_op_threads"],
+                 expect_timing: Timing | None = None,
+                 intra_op_threads: int | str | None = DEFAULT_SESSION["intra_op_threads"],
                  allow_spinning: bool = DEFAULT_SESSION["allow_spinning"],
                  use_iobinding: bool = DEFAULT_SESSION["use_iobinding"],
                  batch1_override: bool = DEFAULT_SESSION["batch1_override"], profile: str | None = None):
@@ -156,6 +182,9 @@ class OnnxPredictor:
             if len(got) != 3 or any(w is not None and g is not None and g != w for g, w in zip(got, want)):
                 raise ExotrajError(f"{p}: graph {node.name!r} has shape {got}, but its metadata says "
                                    f"[batch, {want[1]}, {want[2]}]")
+        self.n_params = int(sum(int(np.prod(t.dims)) for t in proto.graph.initializer))
+        if intra_op_threads == "auto":
+            intra_op_threads = auto_threads(self.n_params)
         self._bytes = proto.SerializeToString()
         del proto
         self._opts = dict(intra_op_threads=intra_op_threads, allow_spinning=bool(allow_spinning), profile=profile)
