@@ -9,15 +9,6 @@ import pytest
 from exotraj import cli
 
 
-@pytest.fixture(autouse=True)
-def _fresh_bench_global(monkeypatch):
-    """``commands.control.BENCH_SUB`` is a module global that outlives a parser: reset it so that
-    ``cli.main`` can build its parser more than once in one process."""
-    from exotraj.commands import control
-
-    monkeypatch.setattr(control, "BENCH_SUB", None, raising=False)
-
-
 def main(argv):
     return cli.main(argv)
 

@@ -12,25 +12,10 @@ from exotraj.errors import ExotrajError
 
 
 def main(argv):
-    """The runtime commands as ``exotraj.cli.main`` runs them (one parser per call, errors -> 2).
+    """The runtime commands as ``exotraj`` runs them (one parser per call, errors -> 2)."""
+    from exotraj import cli
 
-    (``exotraj.cli.build_parser`` cannot yet be called twice in one process: another command
-    module registers a global sub-parser once; the full CLI is exercised by a subprocess below.)
-    """
-    import argparse
-
-    from exotraj.commands import runtime
-
-    p = argparse.ArgumentParser(prog="exotraj")
-    runtime.register(p.add_subparsers(dest="command"))
-    args = p.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except ExotrajError as e:
-        import sys
-
-        print(f"exotraj: error: {e}", file=sys.stderr)
-        return 2
+    return cli.main(argv)
 
 
 def test_run_replay_json(kang_file, tmp_path):
@@ -78,7 +63,7 @@ def test_backend_hook():
     from exotraj.errors import ExotrajError
     from exotraj.runtime.inference import make_inference_backend
 
-    with pytest.raises(ExotrajError, match="backend tensorrt not available"):
+    with pytest.raises(ExotrajError, match="backend 'tensorrt' not available"):
         make_inference_backend("x", backend="tensorrt")
 
 

@@ -36,3 +36,14 @@ def write_json(obj: object, path: str | Path | None) -> None:
     else:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_text(text + "\n")
+
+
+def bench_subparsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
+    """The sub-commands of ``exotraj bench`` in THIS parser (created on first use), so each
+    command group adds its own benchmark (``bench mpc``, ``bench predictor``)."""
+    bench = sub.choices.get("bench")
+    if bench is None:
+        bench = sub.add_parser("bench", help="benchmarks: mpc, predictor")
+        bench.set_defaults(func=lambda a: (bench.print_help(), 2)[1])
+        return bench.add_subparsers(dest="bench_command", metavar="BENCH_COMMAND")
+    return next(a for a in bench._actions if isinstance(a, argparse._SubParsersAction))

@@ -1,9 +1,7 @@
 """``exotraj bench mpc`` and ``exotraj control-eval`` (issue 4).
 
-``bench`` is a parser with its own sub-commands; its subparsers object is this module's
-``BENCH_SUB`` (set by :func:`register`) and :func:`get_bench_subparsers` returns it, so another
-command module registered later (e.g. ``bench predictor``) adds to it with
-``get_bench_subparsers(sub).add_parser("predictor", ...)``.
+``bench`` is shared with other command groups through
+:func:`exotraj.commands.common.bench_subparsers`.
 """
 
 from __future__ import annotations
@@ -12,30 +10,11 @@ import argparse
 import shlex
 import sys
 
-from exotraj.commands.common import add_dataset_args, load_from_args, write_json
+from exotraj.commands.common import add_dataset_args, bench_subparsers, load_from_args, write_json
 from exotraj.errors import ExotrajError
 
-BENCH_SUB: argparse._SubParsersAction | None = None
-
-
-def get_bench_subparsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
-    """The ``bench`` sub-commands (created here if this module has not registered yet)."""
-    if BENCH_SUB is None:
-        _add_bench(sub)
-    return BENCH_SUB
-
-
-def _add_bench(sub) -> None:
-    global BENCH_SUB
-    b = sub.add_parser("bench", help="benchmarks (mpc; others add theirs)")
-    BENCH_SUB = b.add_subparsers(dest="bench_command", metavar="BENCH_COMMAND")
-    b.set_defaults(func=lambda a: (b.print_help(), 2)[1])
-
-
 def register(sub: argparse._SubParsersAction) -> None:
-    if BENCH_SUB is None:
-        _add_bench(sub)
-    m = BENCH_SUB.add_parser("mpc", help="fast MPC solver vs CasADi+IPOPT on a recorded trial, as on a wearer")
+    m = bench_subparsers(sub).add_parser("mpc", help="fast MPC solver vs CasADi+IPOPT on a recorded trial, as on a wearer")
     add_dataset_args(m, default="hipexo-kang")
     m.set_defaults(root="../shared/datasets/hipexo-kang", subjects="AB01")
     m.add_argument("--trial", type=int, default=0, help="index of the trial among the loaded ones (default 0)")

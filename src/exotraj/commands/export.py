@@ -8,7 +8,7 @@ import sys
 
 import numpy as np
 
-from exotraj.commands.common import subject_list
+from exotraj.commands.common import bench_subparsers, subject_list
 from exotraj.data.readers import reader_names
 from exotraj.errors import ExotrajError
 
@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-verify", action="store_true", help="skip the PyTorch vs ONNX Runtime check")
     p.set_defaults(func=cmd_export)
 
-    bench_sub = _bench_subparsers(sub)
+    bench_sub = bench_subparsers(sub)
     q = bench_sub.add_parser("predictor", help="batch-1 latency: torch eager, torch inference mode, ONNX Runtime "
                                                 "(NFE 1, 3, 10 for flow models)")
     q.add_argument("run_dirs", nargs="+", metavar="RUN_DIR")
@@ -43,30 +43,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "torch's default)")
     q.add_argument("--out", default=None, help="also write the JSON list to this file")
     q.set_defaults(func=cmd_bench_predictor)
-
-
-def _bench_subparsers(sub: argparse._SubParsersAction) -> argparse._SubParsersAction:
-    """The sub-commands of THIS parser's ``bench`` (made by :mod:`exotraj.commands.control`, which
-    registers first; created here if absent). Looked up in ``sub`` itself rather than trusted from
-    ``control.BENCH_SUB``, a module global that outlives one parser."""
-    bench = sub.choices.get("bench")
-    if bench is None:
-        try:
-            from exotraj.commands import control as _c
-        except ModuleNotFoundError:
-            _c = None
-        get = getattr(_c, "get_bench_subparsers", None)
-        if get is not None and getattr(_c, "BENCH_SUB", None) is None:
-            return get(sub)
-        bench = sub.add_parser("bench", help="benchmarks")
-        bs = bench.add_subparsers(dest="bench_command", metavar="BENCH_COMMAND")
-        if _c is not None and getattr(_c, "BENCH_SUB", None) is None:
-            _c.BENCH_SUB = bs
-        return bs
-    for a in bench._actions:
-        if isinstance(a, argparse._SubParsersAction):
-            return a
-    return bench.add_subparsers(dest="bench_command", metavar="BENCH_COMMAND")
 
 
 def verify_windows(model, dataset: str, root, subjects, n: int, preprocess: dict | None) -> np.ndarray:

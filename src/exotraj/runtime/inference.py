@@ -54,7 +54,13 @@ def make_inference_backend(model_path_or_run_dir, backend: str = "torch") -> Pre
             model.preprocess = PreprocessConfig.from_dict(payload["preprocess"])  # the observation's recipe
         model.exotraj_source = (str(model_path_or_run_dir), backend)  # to load it again in a worker process
         return model
-    raise ExotrajError(f"backend {backend} not available")
+    if backend == "onnx":
+        from exotraj.deploy.ort_backend import load_backend
+
+        model = load_backend(model_path_or_run_dir, backend)
+        model.exotraj_source = (str(model_path_or_run_dir), backend)
+        return model
+    raise ExotrajError(f"backend {backend!r} not available (torch, onnx)")
 
 
 def preprocess_of(predictor) -> PreprocessConfig:
