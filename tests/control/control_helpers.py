@@ -22,9 +22,9 @@ def random_case(rng: np.random.Generator, n_ref: int, dt: float, *, amp=(0.2, 0.
     return x0, ref
 
 
-def load_real_states(max_steps: int = 1200) -> np.ndarray:
-    """(T, 4) [angle_l, angle_r, vel_l, vel_r] of one shared recording (flexion positive), or skip."""
-    f = HIPEXO / "data" / "AB01" / "CCW_ZI_1.npy.gz"
+def load_real_states(max_steps: int = 1200, trial: str = "CCW_ZI_1") -> np.ndarray:
+    """(T, 4) [angle_l, angle_r, vel_l, vel_r] of one shared AB01 recording (flexion positive), or skip."""
+    f = HIPEXO / "data" / "AB01" / f"{trial}.npy.gz"
     if not f.exists():
         pytest.skip(f"shared hip-exo recordings not found at {f} (needs ../shared next to the repo)")
     import gzip

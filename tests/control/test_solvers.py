@@ -133,3 +133,88 @@ def test_warm_start_changes_nothing_but_speed(pair):
     cold = f.solve(x0, ref)
     warm = f.solve(x0, ref)  # warm-started from the shifted solution
     np.testing.assert_allclose(cold, warm, atol=1e-5)
+
+
+def _open_slack(p: MPCProblem, u, x0, ref) -> float:
+    """The largest soft-bound slack of the solution (rad or rad/s)."""
+    sy, sv = p.violations(*p.rollout(x0, u, ref))
+    return max(sy.max(), sv.max())
+
+
+def test_open_soft_state_bound_matches_ipopt(pair):
+    """Default bounds, predicted angles pushed past 0.4 pi: the slack opens, in both solvers."""
+    p, f, ip = pair
+    rng = np.random.default_rng(7)
+    n_open = 0
+    for _ in range(30):
+        x0, ref = random_case(rng, p.N + 1, p.dt, amp=(0.8, 1.2), speed=(4, 8), x0_vel=3.0, x0_ang=1.0)
+        f.reset(), ip.reset()
+        uf, ui = f.solve(x0, ref), ip.solve(x0, ref)
+        lo, hi = p.config.torque_bounds
+        assert uf.min() >= lo and uf.max() <= hi
+        np.testing.assert_allclose(uf, ui, atol=1e-4)
+        if _open_slack(p, uf, x0, ref) > 1e-3:
+            n_open += 1
+            assert f.last_path == "active-set"  # the open slack is handled in the active-set Newton
+            assert f._op.any()
+            assert _open_slack(p, ui, x0, ref) > 1e-3  # IPOPT's slack is open too: same problem
+            assert p.objective(uf, x0, ref) <= p.objective(ui, x0, ref) * (1 + 1e-6) + 1e-6
+    assert n_open >= 5
+
+
+def test_real_trajectory_with_open_slacks_receding(pair):
+    """A real recording (AB01/CCW_BT_1) scaled by 1.5, as on a wearer: torque bounds and open
+    angle slacks on many ticks; u_0 of fast and IPOPT within 1e-3 N m, no DAQP fallback."""
+    p, _, _ = pair
+    f, ip = FastMPC(p), IpoptMPC(p)
+    X = 1.5 * load_real_states(520, trial="CCW_BT_1")
+    dev, n_open = [], 0
+    for t in range(300, 500):
+        uf, ui = f.solve(X[t], X[t:t + p.N + 1]), ip.solve(X[t], X[t:t + p.N + 1])
+        dev.append(np.abs(uf[:, 0] - ui[:, 0]).max())
+        assert np.abs(uf).max() <= p.config.torque_bounds[1]
+        n_open += f.last_path == "active-set" and bool(f._op.any())
+    assert max(dev) <= 1e-3
+    assert n_open >= 10
+    assert f.path_counts["active-set"] >= 20 and f.path_counts["qp"] == 0
+    assert sum(f.path_counts.values()) == 200
+
+
+def test_daqp_fallback_still_matches_ipopt(pair, monkeypatch):
+    """The last-resort path (DAQP SQP), forced: same answer, and counted."""
+    p, _, ip = pair
+    f = FastMPC(p)
+    monkeypatch.setattr(f, "_active_set", lambda *a, **k: None)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        x0, ref = random_case(rng, p.N + 1, p.dt, amp=(0.5, 0.8), speed=(8, 12), x0_vel=6.0)
+        f.reset(), ip.reset()
+        uf, ui = f.solve(x0, ref), ip.solve(x0, ref)
+        np.testing.assert_allclose(uf, ui, atol=1e-4)
+    assert f.path_counts["qp"] >= 1 and f.path_counts["qp"] + f.path_counts["newton"] == 5
+
+
+def test_returned_torques_are_not_reused_buffers(pair):
+    p, f, _ = pair
+    rng = np.random.default_rng(8)
+    x0, ref = random_case(rng, p.N + 1, p.dt)
+    f.reset()
+    a = f.solve(x0, ref)
+    a_copy = a.copy()
+    x1, ref1 = random_case(rng, p.N + 1, p.dt)
+    f.solve(x1, ref1)
+    np.testing.assert_array_equal(a, a_copy)
+
+
+def test_asymmetric_bounds_match_ipopt():
+    cfg = MPCConfig(torque_bounds=(-8.0, 12.0), angle_bounds=(-0.6, 1.0))
+    p = MPCProblem(cfg)
+    f, ip = FastMPC(p), IpoptMPC(p)
+    rng = np.random.default_rng(9)
+    for _ in range(12):
+        x0, ref = random_case(rng, p.N + 1, p.dt, amp=(0.5, 1.0), speed=(4, 9), x0_vel=4.0, x0_ang=0.8)
+        f.reset(), ip.reset()
+        uf, ui = f.solve(x0, ref), ip.solve(x0, ref)
+        assert uf.min() >= -8.0 and uf.max() <= 12.0
+        np.testing.assert_allclose(uf, ui, atol=1e-4)
+    assert f.path_counts["active-set"] >= 3

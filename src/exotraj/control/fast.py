@@ -12,20 +12,31 @@ joints at once as rows of (2, N) arrays, the same fixed matrices for both):
    depends on the iterate, so this converges to the exact optimum (gradient zero) in a few steps
    from the warm start (the shifted previous solution); iteration stops when the largest step is
    below ``config.tol``.
-2. If the converged torques or states leave their bounds, a Gauss-Newton SQP with DAQP on the
-   condensed QP (torque hard bounds, state bounds soft with slacks, from the first state that
-   depends on u) is run per joint until the step is below ``config.tol``; this path rebuilds the
-   linearised matrices, and only runs while a bound is active.
+2. A bound active (the converged torques or states leave their bounds, or a bound was active
+   at the previous tick): an active-set Newton on the bounds, both joints at once
+   (:meth:`FastMPC._active_set`). Torque bounds are hard; the soft state bounds (from the first
+   state that depends on u) are the exact L1 + L2 slack penalty with the slack eliminated: a row
+   is free, held at its bound (multiplier below the linear price) or open (slack > 0: the row
+   becomes the quadratic penalty ``q e^2`` on the Hessian, a diagonal ``1/2q`` in the Schur
+   complement). Each pass is one small dense SPD solve (``dposv``), the sets are warm-started
+   from the previous tick's; no matrix is rebuilt besides the exact torque Jacobian.
+3. Last resort, counted in ``path_counts["qp"]``: a Gauss-Newton SQP with DAQP on the condensed
+   QP with explicit slacks, per joint (rebuilds its matrices; milliseconds). Reached when the
+   active-set sets do not settle or the held rows are dependent.
 
-Both paths converge to a KKT point of the same NLP as IPOPT (tested to <= 1e-3 N m).
+All paths converge to a KKT point of the same NLP as IPOPT (tested to <= 1e-4 N m, bounds and
+open slacks included). ``path_counts`` counts the solves per path (``newton``, ``active-set``,
+``qp``); ``last_path`` names the last one.
 """
 
 from __future__ import annotations
 
 import math
+from collections import Counter
 
 import daqp
 import numpy as np
+from scipy.linalg.lapack import dposv as _posv
 
 from exotraj.control.problem import ANGLE_BOUNDED_FROM, VELOCITY_BOUNDED_FROM, MPCProblem
 
@@ -44,8 +55,9 @@ class FastMPC:
     Hot-path layout: all vectors are time-major and interleave the joints
     (``[z_0l, z_0r, z_1l, z_1r, ...]``), so the reference rows map on them without transposes;
     every matrix is a precomputed Kronecker ``M (x) I_2``. Per solve: one matmul builds all the
-    data-dependent vectors from ``[x0, reference rows]`` (they are affine in it); per iteration:
-    one matmul, one sin, one cos and a handful of vector operations.
+    data-dependent vectors from ``[x0, reference rows]`` (they are affine in it) straight into the
+    constant row of the iteration matrix; per Newton iteration: 11 numpy calls (3 matmuls, one
+    sin, one cos, in-place updates) on preallocated buffers.
     """
 
     def __init__(self, problem: MPCProblem) -> None:
@@ -57,8 +69,6 @@ class FastMPC:
         self._lo, self._hi = c.torque_bounds
         self._ylo, self._yhi = c.angle_bounds
         self._vlo, self._vhi = c.velocity_bounds
-        self._center_u = 0.5 * (self._lo + self._hi)
-        self._half_u = 0.5 * (self._hi - self._lo)
         g = c.gravity
         PyN, PvN = cd.Phi_y[:N], cd.Phi_v[:N]
         Rb2 = 2.0 * cd.Rbar
@@ -88,9 +98,31 @@ class FastMPC:
         self._clo = np.r_[np.full(2 * N, self._lo), -np.ones(nst)]
         self._chi = np.r_[np.full(2 * N, self._hi), np.ones(nst)]
         self._Cbuf = np.vstack([np.zeros((2 * N, 2 * N)), _kron(Sscaled)])
-        # multiplier of a scaled state row above which the soft bound's slack opens
-        self._slack_price = np.r_[np.full(2 * Sy.shape[0], c.slack_linear * yhalf),
-                                  np.full(2 * Sv.shape[0], c.slack_linear * vhalf)]
+        # soft rows in scaled units: excess e = slack / half costs (l half) e + (q half^2) e^2, so the
+        # slack opens when |lam| exceeds the price l half; open, the row's diagonal is 1 / (2 q half^2).
+        # Torque rows (hard) never open.
+        ny2, nv2 = 2 * Sy.shape[0], 2 * Sv.shape[0]
+        self._price = np.r_[np.full(2 * N, 1e300), np.full(ny2, c.slack_linear * yhalf),
+                            np.full(nv2, c.slack_linear * vhalf)]
+        q2 = np.r_[np.full(ny2, 2.0 * c.slack_quadratic * yhalf**2), np.full(nv2, 2.0 * c.slack_quadratic * vhalf**2)]
+        self._kap2 = np.r_[np.zeros(2 * N), q2]
+        with np.errstate(divide="ignore"):
+            self._dsoft = np.r_[np.zeros(2 * N), np.where(q2 > 0, 1.0 / q2, 0.0)]
+        # held soft rows get a tiny diagonal too (their slack may open by lam * 1e-10, scaled units):
+        # more held rows than torques (all torques saturated and a state past its bound) then give
+        # a huge multiplier, which opens the slack at the next iteration, instead of a singular system
+        self._dreg = np.r_[np.zeros(2 * N), np.full(ny2 + nv2, 1e-10)]
+        self._l1_only = c.slack_quadratic == 0  # an open slack without q: left to the QP fallback
+        self._ccen, self._chw = 0.5 * (self._clo + self._chi), 0.5 * (self._chi - self._clo)
+        self._sym = not self._ccen.any()  # symmetric bounds: the row centres are all 0
+        self._chw_eps = self._chw + 1e-9  # a free row joins when violated by more than this
+        self._dprice = self._dsoft * self._price
+        self._gPyNk = g * self._PyNk
+        self._sg_zero = np.zeros(len(self._clo))
+        self._op_zero = np.zeros(len(self._clo), dtype=bool)
+        # warm start of the active sets: the previous tick's, NOT shifted (measured on AB01 trials:
+        # 30 % fewer active-set passes; bounds met near the horizon's end stay there as it recedes)
+        self._gravity = g
         # data-dependent vectors, affine in [x0, reference rows 0..N]: build by probing
         nin = 4 + 4 * (N + 1)
         f0 = self._setup_slow(np.zeros(nin))
@@ -109,12 +141,46 @@ class FastMPC:
                 table[i, j] = np.kron(Hinv[i], el) + np.kron(Hinv[j], er)
         self._Htab = table
         self._grid_scale = (_COS_GRID - 1) / 2.0
+        # hot-path buffers: Maug = [Phi_y | Rb2 J0 | H_tr + J0'Rb2 J0] (x) I_2 with one data row
+        # (the constant terms, written by the setup matmul), then cu and the free bounded states
+        n2, k3 = 2 * N, self._sizes[2]
+        self._F = np.zeros((n2 + 1) * k3 + n2 + nst)
+        self._Maug = self._F[: (n2 + 1) * k3].reshape(n2 + 1, k3)
+        self._Maug[:n2] = self._Mbig[:, :k3]
+        self._Fset = self._F[n2 * k3 :]
+        self._yfh, self._cRB = self._Fset[:n2], self._Fset[n2:k3]
+        self._cu, self._sfree = self._Fset[k3 : k3 + n2], self._Fset[k3 + n2 :]
+        self._setup_Ma = np.ascontiguousarray(np.vstack([self._setup_M, self._setup_c]))
+        self._xin = np.zeros(nin + 1)
+        self._xin[-1] = 1.0
+        self._zaug = np.zeros(n2 + 1)
+        self._zaug[-1] = 1.0
+        self._zv = self._zaug[:n2]
+        self._Ab = np.zeros(k3)
+        self._Ab_y, self._Ab_rg = self._Ab[:n2], self._Ab[n2:]
+        self._RGb = np.zeros(2 * n2)
+        self._RGb_r, self._RGb_g = self._RGb[:n2], self._RGb[n2:]
+        self._sv, self._cv, self._tmp, self._grad, self._step = (np.zeros(n2) for _ in range(5))
+        self._Sk = np.ascontiguousarray(self._Mbig[:, k3:])
+        # the active-set path's: the same with the bounded states ([z, 1] @ MaugS)
+        self._MaugS = np.zeros((n2 + 1, self._Mbig.shape[1]))
+        self._MaugS[:n2] = self._Mbig
+        self._zaugS = np.zeros(n2 + 1)
+        self._zaugS[-1] = 1.0
+        self._AbS = np.zeros(self._Mbig.shape[1])
+        self._AbS_y, self._AbS_rg, self._AbS_s = self._AbS[:n2], self._AbS[n2:k3], self._AbS[k3:]
+        self._cv2 = self._cv[:, None]
+        self._cvec = np.zeros(len(self._clo))
+        self._cvec_u, self._cvec_s = self._cvec[:n2], self._cvec[n2:]
         self.reset()
         # the last solve's counts, for benchmarks and tests
         self.last_iterations = 0
         self.last_used_qp = False  # True when a bound was active (active-set or QP path)
         self.last_active = 0
         self.last_path = ""
+        self.last_inner = 0  # inner (active-set) passes of the last solve
+        #: solves per path since construction: newton (no bound active), active-set, qp (DAQP fallback)
+        self.path_counts: Counter = Counter()
 
     def _setup_slow(self, xin: np.ndarray) -> np.ndarray:
         """The per-solve vectors from ``[x0, reference rows 0..N]``, clearly (used to build the map once).
@@ -134,126 +200,233 @@ class FastMPC:
         il = lambda a: a.T.ravel()  # (2, n) -> time-major interleaved
         return np.r_[il(yf[:, :N]), il(cuR), il(bR), il(cu), il(sy), il(sv)]
 
+    def _warm_z(self, z: np.ndarray) -> None:
+        """Warm start of the next solve: the solution shifted one step (the last one repeated)."""
+        zv = self._zv
+        zv[:-2] = z[2:]
+        zv[-2:] = z[-2:]
+
     def reset(self) -> None:
-        self._z = np.zeros(2 * self.N)
+        self._zv[:] = 0.0
+        self._sg = np.zeros(len(self._clo))  # active sets of the last solve, shifted (warm start)
+        self._op = np.zeros(len(self._clo), dtype=bool)
+        self._warm_active = False
 
     def solve(self, x0: np.ndarray, reference: np.ndarray) -> np.ndarray:
         N = self.N
-        n2 = 2 * N
-        S = np.concatenate((x0, reference[: N + 1].ravel())) @ self._setup_M
-        S += self._setup_c
-        yfh, cRB, cu = S[:n2], S[n2 : 3 * n2], S[3 * n2 : 4 * n2]  # cRB = [Rb2 cu, b + J0'Rb2 cu]
-        sfree = S[4 * n2 :]
+        xin = self._xin
+        xin[:4] = x0
+        xin[4:-1] = reference[: N + 1].ravel()
+        # one matmul writes the data row of Maug ([y_free, Rb2 cu, b + J0'Rb2 cu]), cu and the
+        # free bounded states: all affine in [x0, reference rows]
+        np.matmul(xin, self._setup_Ma, out=self._Fset)
         gs = self._grid_scale
         Hinv = self._Htab[int((math.cos(x0[0]) + 1.0) * gs + 0.5), int((math.cos(x0[1]) + 1.0) * gs + 0.5)]
-        k1, k2, k3 = self._sizes[0], self._sizes[1], self._sizes[2]
-        Mbig, gRR, gPyN = self._Mbig, self._gRR, self._gPyN
-        z = self._z
-        tol2 = self._tol2
-        converged = False
-        for it in range(1, self._c.max_iter + 1):
-            A = z @ Mbig
-            Y = yfh + A[:k1]
-            s = np.sin(Y)
-            # [r, grad - Phi_y' (g cos(y) r)] with r = Rb2 u, in one matmul and two adds
-            RG = A[k1:k3] + cRB + s @ gRR
-            grad = RG[n2:] + (np.cos(Y) * RG[:n2]) @ gPyN
-            step = grad @ Hinv
-            z = z - step
-            if step @ step < tol2:
-                converged = True
-                break
-        self.last_iterations = it
-        # torque at the last evaluated iterate, moved to-first-order to the final one (J ~ J0)
-        if self._damped:
-            u = z @ self._J0k + cu + self._c.gravity * s
-        else:
-            u = z + cu + self._c.gravity * s
-        st = sfree + A[k3:]
-        if converged and np.abs(u - self._center_u).max() <= self._half_u and np.abs(st).max() <= 1.0:
-            self.last_used_qp = False
-            self.last_active = 0
-            self.last_path = "newton"
-            self._z = np.concatenate((z[2:], z[-2:]))  # warm start: the shifted solution
-            return u.reshape(N, 2).T
-        self.last_used_qp = True
-        res = self._box_newton(z, yfh, cRB, cu, sfree, Hinv)
+        zv = self._zv
+        self.last_iterations = 0
+        if not self._warm_active:
+            # Newton on the exact gradient, in preallocated buffers (11 numpy calls an iteration):
+            # Ab = [y, r_lin, g_lin] = [z, 1] @ Maug; r = Rb2 u = r_lin + g Rb2 sin y;
+            # grad = g_lin + g J0'Rb2 sin y + Phi_y'(g cos y * r); step = Hinv grad
+            zaug, Maug, Ab, Y, RGlin = self._zaug, self._Maug, self._Ab, self._Ab_y, self._Ab_rg
+            sv, cv, RGb, r, gr = self._sv, self._cv, self._RGb, self._RGb_r, self._RGb_g
+            tmp, grad, step = self._tmp, self._grad, self._step
+            gRR, gPyN, tol2 = self._gRR, self._gPyN, self._tol2
+            matmul, sin, cos, multiply = np.matmul, np.sin, np.cos, np.multiply
+            converged = False
+            for it in range(1, self._c.max_iter + 1):
+                matmul(zaug, Maug, out=Ab)
+                sin(Y, out=sv)
+                cos(Y, out=cv)
+                matmul(sv, gRR, out=RGb)
+                RGb += RGlin
+                multiply(cv, r, out=tmp)
+                matmul(tmp, gPyN, out=grad)
+                grad += gr
+                matmul(grad, Hinv, out=step)
+                zv -= step
+                if step @ step < tol2:
+                    converged = True
+                    break
+            self.last_iterations = it
+            # torque at the last evaluated iterate, moved to-first-order to the final one (J ~ J0)
+            u = zv @ self._J0k if self._damped else zv.copy()
+            u += self._cu
+            u += self._gravity * sv
+            if converged and u.max() <= self._hi and u.min() >= self._lo:
+                st = zv @ self._Sk
+                st += self._sfree
+                if st.max() <= 1.0 and st.min() >= -1.0:
+                    self._newton_done(zv)
+                    return u.reshape(N, 2).T
+        z = zv.copy()
+        yfh, cRB, cu, sfree = self._yfh, self._cRB, self._cu, self._sfree
+        # a bound is (or was, last tick) active: the active-set Newton on the piecewise-quadratic
+        res = self._active_set(z, yfh, cRB, cu, sfree, Hinv)
         if res is not None:
-            self.last_path = "active-set"
-            z, u = res
-            self._z = np.concatenate((z[2:], z[-2:]))
+            z, u, sg, op = res
+            nact = int(np.count_nonzero(sg))
+            if nact:
+                self.last_used_qp = True
+                self.last_active = nact
+                self.last_path = "active-set"
+                self.path_counts["active-set"] += 1
+                self._warm_z(z)
+                self._sg, self._op = sg, op
+                self._warm_active = True
+            else:
+                self._newton_done(z)
             return u.reshape(N, 2).T
-        # a state bound is active (or the active-set iteration failed): the general QP path
+        # last resort (counted in path_counts["qp"]): Gauss-Newton SQP with DAQP
+        self.last_used_qp = True
         self.last_path = "qp"
+        self.path_counts["qp"] += 1
         zj = self._sqp(z.reshape(N, 2).T, x0, reference)
-        z = zj.T.ravel()
         u = self.problem.torque_from_net(zj, x0, reference)
         np.clip(u, self._lo, self._hi, out=u)  # remove linearisation residue (<= tol)
-        self._z = np.concatenate((z[2:], z[-2:]))
+        self._warm_z(zj.T.ravel())
+        self._sg = self._sg_zero
+        self._op = self._op_zero
+        self._warm_active = False
         return u
 
-    # --- a bound active: primal-dual active-set Newton, both joints at once -----------------
-    def _box_newton(self, z, yfh, cRB, cu, sfree, Hinv):
-        """Active-set iteration for the bounds: torques hard, bounded states held at their bound.
+    def _newton_done(self, z: np.ndarray) -> None:
+        self.last_used_qp = False
+        self.last_active = 0
+        self.last_path = "newton"
+        self.path_counts["newton"] += 1
+        self._warm_z(z)
+        self._sg = self._sg_zero
+        self._op = self._op_zero
+        self._warm_active = False
 
-        Constraint rows ``c(z) = [u(z); scaled bounded states]`` with Jacobian
-        ``[J; S]``, ``J = I + g diag(cos y) Phi_y`` exact at the iterate (S is fixed). Each
-        iteration takes the equality-constrained Newton step with the active rows held at their
-        bounds, ``dz = -Hinv (grad + C_A' lam)``, ``(C_A Hinv C_A') lam = -(b_A + C_A Hinv grad)``;
-        rows whose multiplier has the wrong sign leave the set, violated ones join. A soft state
-        bound held with a multiplier below its linear slack price is exactly the soft problem's
-        solution (zero slack); above that price the slack would open, which this path leaves to
-        the QP (returns None), as it does when it does not settle.
+    # --- a bound active: primal-dual active-set (semi-smooth) Newton, both joints at once ------
+    def _active_set(self, z, yfh, cRB, cu, sfree, Hinv):
+        """Active-set Newton on the bounds: torques hard, states soft (exact L1 + L2 penalty).
+
+        Constraint rows ``c(z) = [u(z); scaled bounded states]`` (the states scaled so that each
+        bound is ``[-1, 1]``) with Jacobian ``C = [J; S]``, ``J = I + g diag(cos y) Phi_y`` exact at
+        the iterate, ``S`` fixed. A soft row's optimal slack leaves the piecewise-quadratic penalty
+        ``l e + q e^2`` of its excess ``e`` (scaled units, ``l`` = the row's price); its multiplier
+        says which piece: ``0 <= sg lam <= l``: held at the bound (zero slack); ``sg lam > l``: the
+        slack is open, ``e = (sg lam - l) / 2q``: the row stays in the Newton system with a diagonal
+        ``1 / 2q`` (that is the penalty ``q e^2`` on the Hessian) and its target moved by ``l / 2q``.
+
+        Outer iteration: linearise at z (exact gradient and constraint values). Inner loop: solve
+        the linearised piecewise QP by an active-set loop on the sets, each pass one small dense
+        SPD solve ``(C_A Hinv C_A' + D_A) lam_A = c0_A - bound_A + D_A sg l``,
+        ``dz = -Hinv (grad + C_A' lam_A)``; transitions: held rows whose multiplier passes the
+        price open first (this also settles held rows that depend on saturated torques, which a
+        tiny diagonal keeps solvable); then wrong-signed held rows leave, open slacks that went
+        negative close, violated free rows join. Converged when the settled step is below tol:
+        a KKT point of the same NLP as IPOPT's (slacks eliminated). The sets are warm-started from
+        the previous tick's, shifted one step. Returns ``(z, u, sg, op)`` or None (not settled,
+        or dependent active rows).
         """
         n2 = 2 * self.N
-        c, g = self._c, self._c.gravity
+        g = self._gravity
         k1, k3 = self._sizes[0], self._sizes[2]
-        lo, hi = self._clo, self._chi
-        nc = len(lo)
-        up = np.zeros(nc, dtype=bool)
-        low = np.zeros(nc, dtype=bool)
-        lam = np.zeros(nc)
+        Mbig, gRR, gPyN, J0k, damped = self._Mbig, self._gRR, self._gPyN, self._J0k, self._damped
+        price, kap2, cen, hw, hw_eps = self._price, self._kap2, self._ccen, self._chw, self._chw_eps
+        dreg, dsoft, dprice = self._dreg, self._dsoft, self._dprice
+        tol2, max_iter = self._tol2, self._c.max_iter
+        sg, op = self._sg.copy(), self._op.copy()  # sets: +1 / -1 at the upper / lower bound; slack open
         C = self._Cbuf
-        for it in range(c.max_iter):
-            A = z @ self._Mbig
-            Y = yfh + A[:k1]
-            s = np.sin(Y)
-            cosY = np.cos(Y)
-            RG = A[k1:k3] + cRB + s @ self._gRR
-            grad = RG[n2:] + (cosY * RG[:n2]) @ self._gPyN
-            cv = np.concatenate(((z @ self._J0k if self._damped else z) + cu + g * s, sfree + A[k3:]))
-            new_up = (up & (lam >= 0)) | (cv > hi)
-            new_low = (low & (lam <= 0)) | (cv < lo)
-            changed = it == 0 or (new_up != up).any() or (new_low != low).any()
-            up, low = new_up, new_low
-            act = up | low
+        Ct = C[:n2]
+        Jeye, gPyNk = self._Jeye, self._gPyNk
+        n_inner = 0
+        changed = True
+        sym = self._sym
+        # [z, 1] @ MaugS = [y, r_lin, g_lin, bounded states]: the data row holds the constants
+        MaugS, zaug, Ab, Y, RGlin, Ast = self._MaugS, self._zaugS, self._AbS, self._AbS_y, self._AbS_rg, self._AbS_s
+        MaugS[-1, :k3] = self._Fset[:k3]
+        MaugS[-1, k3:] = sfree
+        zv = zaug[:n2]
+        sv, cv, cv2, RGb, r, gr = self._sv, self._cv, self._cv2, self._RGb, self._RGb_r, self._RGb_g
+        tmp, grad, cvec, cvec_u, cvec_s = self._tmp, self._grad, self._cvec, self._cvec_u, self._cvec_s
+        matmul = np.matmul
+        for it in range(max_iter):
+            zv[:] = z
+            matmul(zaug, MaugS, out=Ab)
+            np.sin(Y, out=sv)
+            np.cos(Y, out=cv)
+            matmul(sv, gRR, out=RGb)
+            RGb += RGlin
+            np.multiply(cv, r, out=tmp)
+            matmul(tmp, gPyN, out=grad)
+            grad += gr
+            np.multiply(cv2, gPyNk, out=Ct)
+            Ct += Jeye  # exact torque Jacobian at the iterate
             Hg = Hinv @ grad
-            lam = np.zeros(nc)
-            if act.any():
-                idx = np.flatnonzero(act)
-                C[:n2] = self._Jeye + (g * cosY)[:, None] * self._PyNk  # exact torque Jacobian
-                CA = C[idx]
-                HC = Hinv @ CA.T
-                bA = np.where(up[idx], hi[idx], lo[idx]) - cv[idx]
-                try:
-                    lamA = np.linalg.solve(CA @ HC, -(bA + CA @ Hg))
-                except np.linalg.LinAlgError:  # dependent active rows: leave it to the QP
-                    return None
-                dz = -(Hg + HC @ lamA)
-                lam[idx] = lamA
+            # the rows after the unconstrained step: c(z) - C Hinv grad
+            np.multiply(sv, g, out=cvec_u)
+            cvec_u += cu
+            cvec_u += (z @ J0k if damped else z)
+            cvec_s[:] = Ast
+            c0 = cvec - C @ Hg
+            for _ in range(max_iter):
+                n_inner += 1
+                if changed:  # what depends on the sets only
+                    idx = sg.nonzero()[0]
+                    na = len(idx)
+                    free = sg == 0
+                    hw_free = np.where(free, hw_eps, np.inf)  # free rows: violated beyond this
+                    if na:
+                        sgA, opA = sg[idx], op[idx]
+                        diagA = dreg[idx] + dsoft[idx] * opA
+                        di = np.arange(na)
+                        di = (di, di)
+                        # held rows: c + C dz = bound; open rows: c + C dz = bound + (lam - sg l) / 2q
+                        bndA = cen[idx] + sgA * hw[idx] - dprice[idx] * (sgA * opA)
+                        priceA = price[idx]
+                        # a correct multiplier (sg lam): held in [0, price], open above the price
+                        lowA = np.where(opA, priceA, 0.0)
+                        highA = np.where(opA, np.inf, priceA)
+                    changed = False
+                if na:
+                    CA = C[idx]
+                    CHA = CA @ Hinv
+                    K = CHA @ CA.T
+                    K[di] += diagA
+                    _, lamA, info = _posv(K, c0[idx] - bndA, overwrite_a=1, overwrite_b=1)
+                    if info != 0:  # dependent active rows
+                        return None
+                    dzA = lamA @ CHA  # dz = -(Hg + dzA)
+                    cl = c0 - C @ dzA
+                    slamA = sgA * lamA
+                    wrong = ((slamA < lowA) | (slamA > highA)).tolist()
+                else:
+                    cl = c0
+                    wrong = ()
+                out = np.abs(cl if sym else cl - cen) > hw_free
+                if not (True in wrong or True in out.tolist()):
+                    break
+                changed = True
+                dev = np.abs(cl - cen)
+                if na:
+                    posA = slamA > priceA
+                    to_open = ~opA & posA
+                    if True in to_open.tolist():  # first open the slacks
+                        op[idx[to_open]] = True
+                        continue
+                    # wrong-signed held rows leave, open slacks that went negative close
+                    sg[idx[~opA & (slamA < 0)]] = 0.0
+                    op[idx[opA & ~posA]] = False
+                # violated free rows join (a far-violated soft row with its slack open)
+                sg += np.sign(cl - cen) * out
+                op |= out & (kap2 * (dev - hw) > price)
             else:
-                dz = -Hg
-            z = z + dz
-            if not changed and dz @ dz < self._tol2 and (lam[up] >= 0).all() and (lam[low] <= 0).all():
-                if (np.abs(lam[n2:]) > self._slack_price).any():
-                    return None  # a slack would open: the QP path handles it
-                u = (z @ self._J0k if self._damped else z) + cu + g * np.sin(yfh + z @ self._Mbig[:, :k1])
-                if u.max() > self._hi + 1e-6 or u.min() < self._lo - 1e-6:
-                    continue
+                return None  # the local QP's sets did not settle
+            if self._l1_only and True in op.tolist():
+                return None
+            dz = -(Hg + dzA) if na else -Hg
+            if dz @ dz < tol2:
                 self.last_iterations += it + 1
-                self.last_active = int(act.sum())
-                np.clip(u, self._lo, self._hi, out=u)  # linearisation residue of the held bounds (<= tol)
-                return z, u
+                self.last_inner = n_inner
+                u = cl[:n2]  # torques at z + dz, to first order (error O(|dz|^2))
+                np.clip(u, self._lo, self._hi, out=u)
+                return z + dz, u, sg, op
+            z = z + dz
         return None
 
     # --- bounds active: Gauss-Newton SQP with DAQP, per joint --------------------------------
