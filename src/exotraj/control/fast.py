@@ -320,7 +320,7 @@ class FastMPC:
         tiny diagonal keeps solvable); then wrong-signed held rows leave, open slacks that went
         negative close, violated free rows join. Converged when the settled step is below tol:
         a KKT point of the same NLP as IPOPT's (slacks eliminated). The sets are warm-started from
-        the previous tick's, shifted one step. Returns ``(z, u, sg, op)`` or None (not settled,
+        the previous tick's, unshifted (see ``__init__``). Returns ``(z, u, sg, op)`` or None (not settled,
         or dependent active rows).
         """
         n2 = 2 * self.N
