@@ -18,7 +18,10 @@ COMMAND_MODULES = ("data", "demo", "models", "control", "runtime", "export", "re
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="exotraj", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="exotraj",
+        description="Hip-exoskeleton assistance: predict the next 200 ms of hip motion (one-step flow "
+                    "matching), turn it into torque (MPC), run both in a 200 Hz loop.")
     parser.add_argument("--version", action="version", version=f"exotraj {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
