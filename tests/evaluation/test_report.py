@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 import pytest
 
 from exotraj.errors import ConfigError
@@ -67,3 +69,16 @@ def test_import_of_a_finished_result(tmp_path):
     logs = []
     assert run_report(cfg, figures=False, step_list=[step], log=logs.append) == 0
     assert any("imported" in m for m in logs) and json.loads((out / "bench.json").read_text())["speedup"] == 3.0
+
+
+def test_torque_phase_figure_from_control_json(tmp_path):
+    from exotraj.evaluation.figures import make_figures
+
+    n = 101
+    prof = {"profile_mean": list(np.sin(np.linspace(0, 6.3, n))), "profile_std": [0.1] * n}
+    (tmp_path / "control.json").write_text(json.dumps({"mpc": prof, "pd": prof, "angle_profile_mean": [0.0] * n,
+                                                       "meta": {"trials": ["a/b"]}}))
+    cfg = ReportConfig(out=tmp_path, budget="tiny", train_subjects=["S01"], test_subjects=["S02"])
+    info = make_figures(cfg, ["S01"], ["S02"], log=lambda *a: None)
+    assert [f["file"] for f in info["figures"]] == ["fig_torque_vs_phase.png"]
+    assert (tmp_path / "fig_torque_vs_phase.png").stat().st_size > 1000
