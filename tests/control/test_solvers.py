@@ -218,3 +218,36 @@ def test_asymmetric_bounds_match_ipopt():
         assert uf.min() >= -8.0 and uf.max() <= 12.0
         np.testing.assert_allclose(uf, ui, atol=1e-4)
     assert f.path_counts["active-set"] >= 3
+
+
+def test_bounded_work_gives_up_to_clipped_torque_without_daqp(pair, monkeypatch):
+    """The run-time setting (qp_fallback=False, a tiny set-change budget): the active-set path
+    stops early, DAQP never runs, and the torque still respects its hard bounds."""
+    import exotraj.control.fast as fast_mod
+
+    p0, _, ip = pair
+    p = MPCProblem(MPCConfig(qp_fallback=False, max_set_changes=1), p0.timing)
+    f = FastMPC(p)
+    monkeypatch.setattr(fast_mod.daqp, "solve", lambda *a, **k: (_ for _ in ()).throw(AssertionError("DAQP ran")))
+    rng = np.random.default_rng(3)
+    lo, hi = p.config.torque_bounds
+    for _ in range(25):
+        x0, ref = random_case(rng, p.N + 1, p.dt, amp=(0.5, 0.8), speed=(8, 12), x0_vel=6.0)
+        u = f.solve(x0, ref)
+        assert np.isfinite(u).all() and u.min() >= lo and u.max() <= hi
+    assert f.path_counts["clipped"] >= 1  # the budget really bound on these cases
+    # With a normal budget the same problems are solved exactly (no give-up needed).
+    g = FastMPC(MPCProblem(MPCConfig(qp_fallback=False), p0.timing))
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        x0, ref = random_case(rng, p.N + 1, p.dt, amp=(0.5, 0.8), speed=(8, 12), x0_vel=6.0)
+        g.reset(), ip.reset()
+        np.testing.assert_allclose(g.solve(x0, ref), ip.solve(x0, ref), atol=1e-4)
+    assert g.path_counts["clipped"] == 0
+
+
+def test_bad_work_budget_rejected():
+    from exotraj.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="max_set_changes"):
+        MPCConfig(max_set_changes=0)

@@ -85,6 +85,11 @@ class MPCConfig:
     slack_quadratic: float = 1e4
     tol: float = 2e-4  # fast solver: stop when the step's 2-norm (N m) is below this (error ~1e-2 tol)
     max_iter: int = 30
+    # Bounded work per solve for the 200 Hz loop: the active-set path gives up after this many
+    # set changes, and without ``qp_fallback`` the solver then returns the unconstrained Newton
+    # iterate clipped to the torque bounds (counted as path "clipped") instead of running DAQP.
+    max_set_changes: int = 60
+    qp_fallback: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "inertia", _scalar("inertia", self.inertia, positive=True))
@@ -108,6 +113,8 @@ class MPCConfig:
             raise ConfigError(f"mpc.tol must be > 0, got {self.tol!r}")
         if not isinstance(self.max_iter, int) or self.max_iter < 1:
             raise ConfigError(f"mpc.max_iter must be a positive integer, got {self.max_iter!r}")
+        if not isinstance(self.max_set_changes, int) or self.max_set_changes < 1:
+            raise ConfigError(f"mpc.max_set_changes must be a positive integer, got {self.max_set_changes!r}")
 
     @property
     def uv_ratio(self) -> float:

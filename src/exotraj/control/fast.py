@@ -277,6 +277,15 @@ class FastMPC:
             else:
                 self._newton_done(z)
             return u.reshape(N, 2).T
+        if not self._c.qp_fallback:
+            # bounded work (the run-time loop): the Newton iterate's torque, clipped to its bounds
+            self.last_used_qp = True
+            self.last_path = "clipped"
+            self.path_counts["clipped"] += 1
+            u = self.problem.torque_from_net(z.reshape(N, 2).T, x0, reference)
+            np.clip(u, self._lo, self._hi, out=u)
+            self._newton_done_sets(z)
+            return u
         # last resort (counted in path_counts["qp"]): Gauss-Newton SQP with DAQP
         self.last_used_qp = True
         self.last_path = "qp"
@@ -289,6 +298,13 @@ class FastMPC:
         self._op = self._op_zero
         self._warm_active = False
         return u
+
+    def _newton_done_sets(self, z: np.ndarray) -> None:
+        """Warm start from ``z`` with empty active sets (after a give-up)."""
+        self._warm_z(z)
+        self._sg = self._sg_zero
+        self._op = self._op_zero
+        self._warm_active = False
 
     def _newton_done(self, z: np.ndarray) -> None:
         self.last_used_qp = False
@@ -329,7 +345,7 @@ class FastMPC:
         Mbig, gRR, gPyN, J0k, damped = self._Mbig, self._gRR, self._gPyN, self._J0k, self._damped
         price, kap2, cen, hw, hw_eps = self._price, self._kap2, self._ccen, self._chw, self._chw_eps
         dreg, dsoft, dprice = self._dreg, self._dsoft, self._dprice
-        tol2, max_iter = self._tol2, self._c.max_iter
+        tol2, max_iter, max_changes = self._tol2, self._c.max_iter, self._c.max_set_changes
         sg, op = self._sg.copy(), self._op.copy()  # sets: +1 / -1 at the upper / lower bound; slack open
         C = self._Cbuf
         Ct = C[:n2]
@@ -366,6 +382,8 @@ class FastMPC:
             c0 = cvec - C @ Hg
             for _ in range(max_iter):
                 n_inner += 1
+                if n_inner > max_changes:  # bounded work per tick: give up (caller decides)
+                    return None
                 if changed:  # what depends on the sets only
                     idx = sg.nonzero()[0]
                     na = len(idx)

@@ -36,4 +36,9 @@ def get_controller(name: str, timing: Timing, config: dict | None = None):
         if e.name not in ("exotraj.control.controller",):
             raise
         return SimplePD(timing, **(config or {})), "pd-fallback"
+    if name == "mpc" and config is None:
+        from exotraj.control.config import MPCConfig
+
+        # bounded work per 5 ms tick: no DAQP fallback in the loop (docs: MPCConfig.qp_fallback)
+        config = MPCConfig(qp_fallback=False)
     return make_controller(name, timing, config), name
