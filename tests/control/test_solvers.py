@@ -251,3 +251,18 @@ def test_bad_work_budget_rejected():
 
     with pytest.raises(ConfigError, match="max_set_changes"):
         MPCConfig(max_set_changes=0)
+    with pytest.raises(ConfigError, match="time_budget_ms"):
+        MPCConfig(time_budget_ms=-1.0)
+
+
+def test_zero_time_budget_always_gives_up_within_bounds(pair):
+    """A spent time budget: every bound-active solve falls back to the clipped iterate."""
+    p0 = pair[0]
+    f = FastMPC(MPCProblem(MPCConfig(qp_fallback=False, time_budget_ms=0.0), p0.timing))
+    rng = np.random.default_rng(5)
+    lo, hi = p0.config.torque_bounds
+    for _ in range(10):
+        x0, ref = random_case(rng, p0.N + 1, p0.dt, amp=(0.5, 0.8), speed=(8, 12), x0_vel=6.0)
+        u = f.solve(x0, ref)
+        assert u.min() >= lo and u.max() <= hi
+    assert f.path_counts["active-set"] == 0 and f.path_counts["clipped"] >= 1

@@ -86,9 +86,11 @@ class MPCConfig:
     tol: float = 2e-4  # fast solver: stop when the step's 2-norm (N m) is below this (error ~1e-2 tol)
     max_iter: int = 30
     # Bounded work per solve for the 200 Hz loop: the active-set path gives up after this many
-    # set changes, and without ``qp_fallback`` the solver then returns the unconstrained Newton
-    # iterate clipped to the torque bounds (counted as path "clipped") instead of running DAQP.
+    # set changes or once ``time_budget_ms`` has passed since the solve began, and without
+    # ``qp_fallback`` the solver then returns the Newton iterate clipped to the torque bounds
+    # (counted as path "clipped") instead of running DAQP.
     max_set_changes: int = 60
+    time_budget_ms: float | None = None
     qp_fallback: bool = True
 
     def __post_init__(self) -> None:
@@ -115,6 +117,8 @@ class MPCConfig:
             raise ConfigError(f"mpc.max_iter must be a positive integer, got {self.max_iter!r}")
         if not isinstance(self.max_set_changes, int) or self.max_set_changes < 1:
             raise ConfigError(f"mpc.max_set_changes must be a positive integer, got {self.max_set_changes!r}")
+        if self.time_budget_ms is not None and not (self.time_budget_ms >= 0):
+            raise ConfigError(f"mpc.time_budget_ms must be >= 0 ms or None, got {self.time_budget_ms!r}")
 
     @property
     def uv_ratio(self) -> float:

@@ -32,6 +32,7 @@ open slacks included). ``path_counts`` counts the solves per path (``newton``, `
 from __future__ import annotations
 
 import math
+import time
 from collections import Counter
 
 import daqp
@@ -181,6 +182,7 @@ class FastMPC:
         self.last_inner = 0  # inner (active-set) passes of the last solve
         #: solves per path since construction: newton (no bound active), active-set, qp (DAQP fallback)
         self.path_counts: Counter = Counter()
+        self._deadline: float | None = None  # perf_counter time at which a solve gives up
 
     def _setup_slow(self, xin: np.ndarray) -> np.ndarray:
         """The per-solve vectors from ``[x0, reference rows 0..N]``, clearly (used to build the map once).
@@ -213,6 +215,8 @@ class FastMPC:
         self._warm_active = False
 
     def solve(self, x0: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        budget = self._c.time_budget_ms
+        self._deadline = None if budget is None else time.perf_counter() + budget * 1e-3
         N = self.N
         xin = self._xin
         xin[:4] = x0
@@ -346,6 +350,7 @@ class FastMPC:
         price, kap2, cen, hw, hw_eps = self._price, self._kap2, self._ccen, self._chw, self._chw_eps
         dreg, dsoft, dprice = self._dreg, self._dsoft, self._dprice
         tol2, max_iter, max_changes = self._tol2, self._c.max_iter, self._c.max_set_changes
+        deadline = self._deadline
         sg, op = self._sg.copy(), self._op.copy()  # sets: +1 / -1 at the upper / lower bound; slack open
         C = self._Cbuf
         Ct = C[:n2]
@@ -382,8 +387,8 @@ class FastMPC:
             c0 = cvec - C @ Hg
             for _ in range(max_iter):
                 n_inner += 1
-                if n_inner > max_changes:  # bounded work per tick: give up (caller decides)
-                    return None
+                if n_inner > max_changes or (deadline is not None and time.perf_counter() > deadline):
+                    return None  # bounded work per tick: give up (the caller decides what to apply)
                 if changed:  # what depends on the sets only
                     idx = sg.nonzero()[0]
                     na = len(idx)

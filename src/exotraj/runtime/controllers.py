@@ -39,6 +39,6 @@ def get_controller(name: str, timing: Timing, config: dict | None = None):
     if name == "mpc" and config is None:
         from exotraj.control.config import MPCConfig
 
-        # bounded work per 5 ms tick: no DAQP fallback in the loop (docs: MPCConfig.qp_fallback)
-        config = MPCConfig(qp_fallback=False)
+        # bounded work per 5 ms tick: at most 1 ms in the active-set path, no DAQP fallback
+        config = MPCConfig(qp_fallback=False, time_budget_ms=1.0)
     return make_controller(name, timing, config), name
