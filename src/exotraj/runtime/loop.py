@@ -101,6 +101,20 @@ class RuntimeLoop:
         self._stop_flag = True
 
     # ---------------------------------------------------------------------------------------------
+    def _warmup_controller(self) -> None:
+        """A few solves outside the loop, one of them with bounds active: the first pass through a
+        solver path (LAPACK calls, buffers) is several ms slower than the rest (measured: a 4.8 ms
+        first bound-active solve in a 10 min real-time run)."""
+        n_ref = getattr(self.controller, "ref_steps", self.timing.horizon + 1)
+        t = np.arange(n_ref)[:, None] * self.timing.dt
+        for amp, x0 in ((0.3, np.zeros(4)), (1.2, np.array([1.2, -1.2, 8.0, -8.0]))):
+            ref = np.c_[amp * np.sin(9 * t + [0.0, np.pi]), 9 * amp * np.cos(9 * t + [0.0, np.pi])]
+            for _ in range(3):
+                try:
+                    self.controller.step(x0, ref)
+                except Exception:
+                    return  # a controller that fails will fail in the loop and be reported there
+
     def _warmup(self, n: int = 3) -> None:
         obs = np.zeros((1, self.timing.obs_steps, len(self.predictor.feature_names)), dtype=np.float32)
         for _ in range(n):
@@ -137,6 +151,7 @@ class RuntimeLoop:
                     self.rt_priority_applied = False
             self.inference.start()  # (a worker process loads and warms up the model here)
             self.device.open()
+            self._warmup_controller()
             if hasattr(self.controller, "reset"):
                 self.controller.reset()
             gc.collect()
