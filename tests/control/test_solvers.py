@@ -266,3 +266,64 @@ def test_zero_time_budget_always_gives_up_within_bounds(pair):
         u = f.solve(x0, ref)
         assert u.min() >= lo and u.max() <= hi
     assert f.path_counts["active-set"] == 0 and f.path_counts["clipped"] >= 1
+
+
+def _unconstrained(p0: MPCProblem, x0, ref):
+    """This tick's unconstrained optimum (bounds far away): what Newton converges to."""
+    wide = MPCConfig(torque_bounds=(-1e4, 1e4), angle_bounds=(-1e3, 1e3), velocity_bounds=(-1e4, 1e4),
+                     tol=1e-8)
+    return FastMPC(MPCProblem(wide, p0.timing)).solve(x0, ref)
+
+
+def test_give_up_after_a_warm_active_tick_applies_this_ticks_iterate(pair):
+    """Tick 1 is bound-active (so tick 2 starts in the active-set path, skipping Newton); tick 2
+    gives up at once (spent budget). The torque applied is this tick's Newton iterate clipped,
+    not the previous plan shifted: it follows tick 2's reference."""
+    from dataclasses import replace
+
+    p0 = pair[0]
+    f = FastMPC(MPCProblem(MPCConfig(qp_fallback=False), p0.timing))
+    rng = np.random.default_rng(11)
+    x0, ref = random_case(rng, p0.N + 1, p0.dt, amp=(0.5, 0.8), speed=(8, 12), x0_vel=6.0)
+    f.solve(x0, ref)
+    assert f.last_path == "active-set" and f._warm_active  # tick 2 starts warm-active
+    z_prev = f._zv.copy()  # the previous plan, shifted: what the old give-up applied
+    x1, ref1 = np.array([0.1, -0.1, 0.5, -0.5]), -0.5 * ref  # a different tick
+    f._c = replace(f._c, time_budget_ms=0.0)  # the budget is spent before the first pass
+    u = f.solve(x1, ref1)
+    assert f.last_path == "clipped" and f.last_giveup == "newton iterate"
+    lo, hi = p0.config.torque_bounds
+    expect = np.clip(_unconstrained(p0, x1, ref1), lo, hi)
+    np.testing.assert_allclose(u, expect, atol=1e-3)
+    stale = np.clip(f.problem.torque_from_net(z_prev.reshape(p0.N, 2).T, x1, ref1), lo, hi)
+    assert np.abs(stale - expect).max() > 0.5  # the stale plan would have been a different torque
+
+
+def test_give_up_mid_active_set_applies_its_last_settled_step(pair):
+    """A set-change budget that binds after a settled outer step: the applied torque is that
+    iterate's exact torque, clipped: cheaper in cost and closer to IPOPT's solution than the
+    clipped Newton iterate."""
+    p0, _, ip = pair
+    rng = np.random.default_rng(3)
+    seen = 0
+    for _ in range(40):
+        x0, ref = random_case(rng, p0.N + 1, p0.dt, amp=(0.5, 0.8), speed=(8, 12), x0_vel=6.0)
+        full = FastMPC(MPCProblem(MPCConfig(qp_fallback=False), p0.timing))
+        full.solve(x0, ref)
+        if full.last_path != "active-set" or full.last_inner < 3:
+            continue
+        f = FastMPC(MPCProblem(MPCConfig(qp_fallback=False, max_set_changes=full.last_inner - 1), p0.timing))
+        u = f.solve(x0, ref)
+        if f.last_giveup != "active-set iterate":
+            continue
+        seen += 1
+        lo, hi = p0.config.torque_bounds
+        np.testing.assert_allclose(u, np.clip(f.problem.torque_from_net(f._zbest.reshape(p0.N, 2).T, x0, ref),
+                                              lo, hi), atol=1e-12)
+        ip.reset()
+        ui = ip.solve(x0, ref)
+        j = f.problem.objective
+        un = np.clip(_unconstrained(p0, x0, ref), lo, hi)  # what a give-up from Newton would apply
+        assert j(u, x0, ref) <= j(un, x0, ref) + 1e-9
+        assert np.abs(u - ui).max() < np.abs(un - ui).max()
+    assert seen >= 5

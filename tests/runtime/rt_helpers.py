@@ -5,18 +5,20 @@ from __future__ import annotations
 import numpy as np
 
 from exotraj.runtime.config import RuntimeConfig, SafetyConfig
-from exotraj.runtime.controllers import SimplePD
+from exotraj.control.config import PDConfig
+from exotraj.control.controller import PDController
+from exotraj.control.pd import PDLaw
 from exotraj.runtime.devices.replay import ReplayDevice
 from exotraj.runtime.fakes import ExtrapolatingPredictor
 from exotraj.runtime.loop import RuntimeLoop
 from exotraj.timing import Timing
 
 
-class BigPD(SimplePD):
-    """A PD with a large gain, so the safety clamp and rate limit are exercised."""
+class BigPD(PDController):
+    """The real PD law with a large gain and wide bounds, so the safety clamp and rate limit are exercised."""
 
     def __init__(self, timing, kp=400.0, kd=2.0):
-        super().__init__(timing, kp, kd)
+        super().__init__(PDLaw(PDConfig(kp=kp, kd=kd, torque_bounds=(-100.0, 100.0)), timing))
 
 
 def run(trials, *, predictor=None, controller=None, faults=None, log=None, cfg=None, loop=False, **cfg_kw):

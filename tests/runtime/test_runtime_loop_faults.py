@@ -149,21 +149,22 @@ def test_controller_nan_and_out_of_range(gait_trial):
 
 
 def test_stop_request_fades_then_stops(gait_trial):
-    from exotraj.runtime.controllers import SimplePD
+    from exotraj.control.controller import PDController
+    from exotraj.control.pd import PDLaw
     from exotraj.runtime.devices.replay import ReplayDevice
     from exotraj.runtime.loop import RuntimeLoop
 
     timing = Timing()
     dev = ReplayDevice([gait_trial], loop=False)
 
-    class StopAt(SimplePD):
+    class StopAt(PDController):
         def step(self, state, reference):
             self.n = getattr(self, "n", 0) + 1
             if self.n == 200:
                 lp.request_stop()
             return np.array([8.0, -8.0])
 
-    lp = RuntimeLoop(ExtrapolatingPredictor(timing, latency_s=0.0), StopAt(timing), dev, RuntimeConfig())
+    lp = RuntimeLoop(ExtrapolatingPredictor(timing, latency_s=0.0), StopAt(PDLaw(None, timing)), dev, RuntimeConfig())
     s = lp.run()
     check_torque_invariants(lp, dev)
     assert s["stop_reason"] == "stop_requested"
@@ -188,7 +189,6 @@ def test_sessions_recalibrate_and_duration_loops(gait_trial):
 
 @pytest.mark.parametrize("name", ["mpc", "pd"])
 def test_real_controllers_in_the_loop(gait_trial, name):
-    pytest.importorskip("exotraj.control.controller")
     from exotraj.runtime.controllers import get_controller
 
     ctrl, cname = get_controller(name, Timing())

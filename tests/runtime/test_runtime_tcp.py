@@ -65,7 +65,7 @@ def test_decoder_rejects_malformed_without_stopping():
 
 def _run_link(gait_trial, faults=None, duration_s=2.5):
     from exotraj.runtime.config import RuntimeConfig
-    from exotraj.runtime.controllers import SimplePD
+    from exotraj.runtime.controllers import get_controller
     from exotraj.runtime.fakes import ExtrapolatingPredictor
     from exotraj.runtime.loop import RuntimeLoop
     from exotraj.timing import Timing
@@ -77,7 +77,7 @@ def _run_link(gait_trial, faults=None, duration_s=2.5):
     cfg = RuntimeConfig(timing=timing, realtime=True, duration_s=duration_s, pin_cpus=False,
                         safety=__import__("exotraj.runtime.config", fromlist=["SafetyConfig"]).SafetyConfig(
                             stale_timeout_s=0.05))
-    lp = RuntimeLoop(ExtrapolatingPredictor(timing), SimplePD(timing), dev, cfg)
+    lp = RuntimeLoop(ExtrapolatingPredictor(timing), get_controller("mpc", timing)[0], dev, cfg)
     summary = lp.run()
     st = sim.join(5)
     return summary, st, lp

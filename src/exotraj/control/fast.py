@@ -1,4 +1,4 @@
-"""The fast MPC solver for the 200 Hz loop (issue 4, part 3).
+"""The fast MPC solver for the 200 Hz loop.
 
 Same problem as :mod:`exotraj.control.problem` (and :mod:`exotraj.control.ipopt`), solved in the
 condensed "net torque" variables ``z`` (``y = y_free + Phi_y z``, ``y' = v_free + Phi_v z``, both
@@ -23,10 +23,18 @@ joints at once as rows of (2, N) arrays, the same fixed matrices for both):
 3. Last resort, counted in ``path_counts["qp"]``: a Gauss-Newton SQP with DAQP on the condensed
    QP with explicit slacks, per joint (rebuilds its matrices; milliseconds). Reached when the
    active-set sets do not settle or the held rows are dependent.
+4. Bounded work (``qp_fallback=False``, the 200 Hz loop): instead of DAQP, a give-up (after
+   ``max_set_changes`` passes or ``time_budget_ms``) applies THIS tick's best iterate clipped to
+   the torque bounds (path ``clipped``): the last settled active-set step of this solve, else
+   this tick's unconstrained Newton iterate (run then if a warm-active tick had skipped it).
+   ``last_giveup`` names which.
+
+Paths 1 and 2 are compiled with numba (:mod:`exotraj.control.fast_kernels`); the class holds
+the precomputed matrices and the warm start. ``last_solve_s`` is the last solve's wall time.
 
 All paths converge to a KKT point of the same NLP as IPOPT (tested to <= 1e-4 N m, bounds and
 open slacks included). ``path_counts`` counts the solves per path (``newton``, ``active-set``,
-``qp``); ``last_path`` names the last one.
+``clipped``, ``qp``); ``last_path`` names the last one.
 """
 
 from __future__ import annotations
@@ -39,9 +47,11 @@ import daqp
 import numpy as np
 from scipy.linalg.lapack import dposv as _posv
 
+from exotraj.control import fast_kernels as _k
 from exotraj.control.problem import ANGLE_BOUNDED_FROM, VELOCITY_BOUNDED_FROM, MPCProblem
 
 _INF = 1e30  # DAQP's infinity
+_SLICE_PASSES = 4  # active-set passes between two checks of the time budget (a few us each)
 _COS_GRID = 33  # table of precomputed inverse Hessians over (cos y0_l, cos y0_r) in [-1, 1]^2
 
 
@@ -173,6 +183,16 @@ class FastMPC:
         self._cv2 = self._cv[:, None]
         self._cvec = np.zeros(len(self._clo))
         self._cvec_u, self._cvec_s = self._cvec[:n2], self._cvec[n2:]
+        # compiled hot path's operands (contiguous)
+        self._M3 = np.ascontiguousarray(self._Mbig[:, :k3])
+        self._drow3 = self._Fset[:k3]
+        self._drowS = np.zeros(self._Mbig.shape[1])
+        self._uN = np.zeros(n2)
+        self._zbest = np.zeros(n2)
+        self._ist = np.zeros(4, dtype=np.int64)
+        self._as_settled = False
+        self.last_solve_s = 0.0
+        self.last_giveup = ""  # after a give-up: which iterate of this tick was applied
         self.reset()
         # the last solve's counts, for benchmarks and tests
         self.last_iterations = 0
@@ -215,58 +235,40 @@ class FastMPC:
         self._warm_active = False
 
     def solve(self, x0: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        t_start = time.perf_counter()
         budget = self._c.time_budget_ms
-        self._deadline = None if budget is None else time.perf_counter() + budget * 1e-3
-        N = self.N
+        self._deadline = None if budget is None else t_start + budget * 1e-3
+        u = self._solve(x0, reference)
+        self.last_solve_s = time.perf_counter() - t_start
+        return u
+
+    def _solve(self, x0: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        N, n2 = self.N, 2 * self.N
         xin = self._xin
         xin[:4] = x0
         xin[4:-1] = reference[: N + 1].ravel()
-        # one matmul writes the data row of Maug ([y_free, Rb2 cu, b + J0'Rb2 cu]), cu and the
-        # free bounded states: all affine in [x0, reference rows]
+        # one matmul writes [y_free, Rb2 cu, b + J0'Rb2 cu], cu and the free bounded states: all
+        # affine in [x0, reference rows]
         np.matmul(xin, self._setup_Ma, out=self._Fset)
         gs = self._grid_scale
         Hinv = self._Htab[int((math.cos(x0[0]) + 1.0) * gs + 0.5), int((math.cos(x0[1]) + 1.0) * gs + 0.5)]
         zv = self._zv
         self.last_iterations = 0
+        self.last_inner = 0
+        self.last_giveup = ""
+        newton_ran = False
         if not self._warm_active:
-            # Newton on the exact gradient, in preallocated buffers (11 numpy calls an iteration):
-            # Ab = [y, r_lin, g_lin] = [z, 1] @ Maug; r = Rb2 u = r_lin + g Rb2 sin y;
-            # grad = g_lin + g J0'Rb2 sin y + Phi_y'(g cos y * r); step = Hinv grad
-            zaug, Maug, Ab, Y, RGlin = self._zaug, self._Maug, self._Ab, self._Ab_y, self._Ab_rg
-            sv, cv, RGb, r, gr = self._sv, self._cv, self._RGb, self._RGb_r, self._RGb_g
-            tmp, grad, step = self._tmp, self._grad, self._step
-            gRR, gPyN, tol2 = self._gRR, self._gPyN, self._tol2
-            matmul, sin, cos, multiply = np.matmul, np.sin, np.cos, np.multiply
-            converged = False
-            for it in range(1, self._c.max_iter + 1):
-                matmul(zaug, Maug, out=Ab)
-                sin(Y, out=sv)
-                cos(Y, out=cv)
-                matmul(sv, gRR, out=RGb)
-                RGb += RGlin
-                multiply(cv, r, out=tmp)
-                matmul(tmp, gPyN, out=grad)
-                grad += gr
-                matmul(grad, Hinv, out=step)
-                zv -= step
-                if step @ step < tol2:
-                    converged = True
-                    break
+            it, converged, sv = _k.newton(zv, self._M3, self._drow3, Hinv, self._gRR, self._gPyN, self._tol2,
+                                          self._c.max_iter, n2)
+            newton_ran = True
             self.last_iterations = it
-            # torque at the last evaluated iterate, moved to-first-order to the final one (J ~ J0)
-            u = zv @ self._J0k if self._damped else zv.copy()
-            u += self._cu
-            u += self._gravity * sv
-            if converged and u.max() <= self._hi and u.min() >= self._lo:
-                st = zv @ self._Sk
-                st += self._sfree
-                if st.max() <= 1.0 and st.min() >= -1.0:
-                    self._newton_done(zv)
-                    return u.reshape(N, 2).T
-        z = zv.copy()
-        yfh, cRB, cu, sfree = self._yfh, self._cRB, self._cu, self._sfree
+            if converged and _k.newton_feasible(zv, sv, self._J0k, self._damped, self._cu, self._gravity,
+                                                self._Sk, self._sfree, self._lo, self._hi, self._uN):
+                self._newton_done(zv)
+                return self._uN.reshape(N, 2).T.copy()
         # a bound is (or was, last tick) active: the active-set Newton on the piecewise-quadratic
-        res = self._active_set(z, yfh, cRB, cu, sfree, Hinv)
+        z = zv.copy()
+        res = self._active_set(z, Hinv)
         if res is not None:
             z, u, sg, op = res
             nact = int(np.count_nonzero(sg))
@@ -280,15 +282,27 @@ class FastMPC:
                 self._warm_active = True
             else:
                 self._newton_done(z)
-            return u.reshape(N, 2).T
+            return u.reshape(N, 2).T.copy()
         if not self._c.qp_fallback:
-            # bounded work (the run-time loop): the Newton iterate's torque, clipped to its bounds
+            # bounded work (the run-time loop): this tick's best iterate, clipped to the torque
+            # bounds: the last settled active-set step, else this tick's unconstrained Newton
+            # iterate (run now if the warm-active tick skipped it)
+            if self._as_settled:
+                zg = self._zbest
+                self.last_giveup = "active-set iterate"
+            else:
+                if not newton_ran:
+                    it, _, _ = _k.newton(zv, self._M3, self._drow3, Hinv, self._gRR, self._gPyN, self._tol2,
+                                         self._c.max_iter, n2)
+                    self.last_iterations += it
+                zg = zv
+                self.last_giveup = "newton iterate"
             self.last_used_qp = True
             self.last_path = "clipped"
             self.path_counts["clipped"] += 1
-            u = self.problem.torque_from_net(z.reshape(N, 2).T, x0, reference)
+            u = self.problem.torque_from_net(zg.reshape(N, 2).T, x0, reference)
             np.clip(u, self._lo, self._hi, out=u)
-            self._newton_done_sets(z)
+            self._newton_done_sets(zg.copy())
             return u
         # last resort (counted in path_counts["qp"]): Gauss-Newton SQP with DAQP
         self.last_used_qp = True
@@ -321,7 +335,7 @@ class FastMPC:
         self._warm_active = False
 
     # --- a bound active: primal-dual active-set (semi-smooth) Newton, both joints at once ------
-    def _active_set(self, z, yfh, cRB, cu, sfree, Hinv):
+    def _active_set(self, z: np.ndarray, Hinv: np.ndarray):
         """Active-set Newton on the bounds: torques hard, states soft (exact L1 + L2 penalty).
 
         Constraint rows ``c(z) = [u(z); scaled bounded states]`` (the states scaled so that each
@@ -340,117 +354,41 @@ class FastMPC:
         tiny diagonal keeps solvable); then wrong-signed held rows leave, open slacks that went
         negative close, violated free rows join. Converged when the settled step is below tol:
         a KKT point of the same NLP as IPOPT's (slacks eliminated). The sets are warm-started from
-        the previous tick's, unshifted (see ``__init__``). Returns ``(z, u, sg, op)`` or None (not settled,
-        or dependent active rows).
+        the previous tick's, unshifted (see ``__init__``). Compiled
+        (:func:`exotraj.control.fast_kernels.active_set_slice`), run in slices of a few passes
+        with the time budget checked before each. Returns ``(z, u, sg, op)`` or None (not settled,
+        dependent active rows, or the work budget spent; ``_as_settled`` then says whether
+        ``_zbest`` holds a settled step of this solve).
         """
-        n2 = 2 * self.N
-        g = self._gravity
-        k1, k3 = self._sizes[0], self._sizes[2]
-        Mbig, gRR, gPyN, J0k, damped = self._Mbig, self._gRR, self._gPyN, self._J0k, self._damped
-        price, kap2, cen, hw, hw_eps = self._price, self._kap2, self._ccen, self._chw, self._chw_eps
-        dreg, dsoft, dprice = self._dreg, self._dsoft, self._dprice
-        tol2, max_iter, max_changes = self._tol2, self._c.max_iter, self._c.max_set_changes
+        n2, k3 = 2 * self.N, self._sizes[2]
+        sg, op = self._sg.copy(), self._op.copy()
+        ist = self._ist
+        ist[:] = 0
+        self._as_settled = False
+        drowS = self._drowS
+        drowS[:k3] = self._Fset[:k3]
+        drowS[k3:] = self._sfree
+        u = np.empty(n2)
         deadline = self._deadline
-        sg, op = self._sg.copy(), self._op.copy()  # sets: +1 / -1 at the upper / lower bound; slack open
-        C = self._Cbuf
-        Ct = C[:n2]
-        Jeye, gPyNk = self._Jeye, self._gPyNk
-        n_inner = 0
-        changed = True
-        sym = self._sym
-        # [z, 1] @ MaugS = [y, r_lin, g_lin, bounded states]: the data row holds the constants
-        MaugS, zaug, Ab, Y, RGlin, Ast = self._MaugS, self._zaugS, self._AbS, self._AbS_y, self._AbS_rg, self._AbS_s
-        MaugS[-1, :k3] = self._Fset[:k3]
-        MaugS[-1, k3:] = sfree
-        zv = zaug[:n2]
-        sv, cv, cv2, RGb, r, gr = self._sv, self._cv, self._cv2, self._RGb, self._RGb_r, self._RGb_g
-        tmp, grad, cvec, cvec_u, cvec_s = self._tmp, self._grad, self._cvec, self._cvec_u, self._cvec_s
-        matmul = np.matmul
-        for it in range(max_iter):
-            zv[:] = z
-            matmul(zaug, MaugS, out=Ab)
-            np.sin(Y, out=sv)
-            np.cos(Y, out=cv)
-            matmul(sv, gRR, out=RGb)
-            RGb += RGlin
-            np.multiply(cv, r, out=tmp)
-            matmul(tmp, gPyN, out=grad)
-            grad += gr
-            np.multiply(cv2, gPyNk, out=Ct)
-            Ct += Jeye  # exact torque Jacobian at the iterate
-            Hg = Hinv @ grad
-            # the rows after the unconstrained step: c(z) - C Hinv grad
-            np.multiply(sv, g, out=cvec_u)
-            cvec_u += cu
-            cvec_u += (z @ J0k if damped else z)
-            cvec_s[:] = Ast
-            c0 = cvec - C @ Hg
-            for _ in range(max_iter):
-                n_inner += 1
-                if n_inner > max_changes or (deadline is not None and time.perf_counter() > deadline):
-                    return None  # bounded work per tick: give up (the caller decides what to apply)
-                if changed:  # what depends on the sets only
-                    idx = sg.nonzero()[0]
-                    na = len(idx)
-                    free = sg == 0
-                    hw_free = np.where(free, hw_eps, np.inf)  # free rows: violated beyond this
-                    if na:
-                        sgA, opA = sg[idx], op[idx]
-                        diagA = dreg[idx] + dsoft[idx] * opA
-                        di = np.arange(na)
-                        di = (di, di)
-                        # held rows: c + C dz = bound; open rows: c + C dz = bound + (lam - sg l) / 2q
-                        bndA = cen[idx] + sgA * hw[idx] - dprice[idx] * (sgA * opA)
-                        priceA = price[idx]
-                        # a correct multiplier (sg lam): held in [0, price], open above the price
-                        lowA = np.where(opA, priceA, 0.0)
-                        highA = np.where(opA, np.inf, priceA)
-                    changed = False
-                if na:
-                    CA = C[idx]
-                    CHA = CA @ Hinv
-                    K = CHA @ CA.T
-                    K[di] += diagA
-                    _, lamA, info = _posv(K, c0[idx] - bndA, overwrite_a=1, overwrite_b=1)
-                    if info != 0:  # dependent active rows
-                        return None
-                    dzA = lamA @ CHA  # dz = -(Hg + dzA)
-                    cl = c0 - C @ dzA
-                    slamA = sgA * lamA
-                    wrong = ((slamA < lowA) | (slamA > highA)).tolist()
-                else:
-                    cl = c0
-                    wrong = ()
-                out = np.abs(cl if sym else cl - cen) > hw_free
-                if not (True in wrong or True in out.tolist()):
-                    break
-                changed = True
-                dev = np.abs(cl - cen)
-                if na:
-                    posA = slamA > priceA
-                    to_open = ~opA & posA
-                    if True in to_open.tolist():  # first open the slacks
-                        op[idx[to_open]] = True
-                        continue
-                    # wrong-signed held rows leave, open slacks that went negative close
-                    sg[idx[~opA & (slamA < 0)]] = 0.0
-                    op[idx[opA & ~posA]] = False
-                # violated free rows join (a far-violated soft row with its slack open)
-                sg += np.sign(cl - cen) * out
-                op |= out & (kap2 * (dev - hw) > price)
-            else:
-                return None  # the local QP's sets did not settle
-            if self._l1_only and True in op.tolist():
-                return None
-            dz = -(Hg + dzA) if na else -Hg
-            if dz @ dz < tol2:
-                self.last_iterations += it + 1
-                self.last_inner = n_inner
-                u = cl[:n2]  # torques at z + dz, to first order (error O(|dz|^2))
-                np.clip(u, self._lo, self._hi, out=u)
-                return z + dz, u, sg, op
-            z = z + dz
-        return None
+        clock = time.perf_counter
+        while True:
+            if deadline is not None and clock() > deadline:
+                status = _k.FAILED
+                break
+            status = _k.active_set_slice(
+                z, sg, op, ist, self._zbest, u, _SLICE_PASSES, self._Mbig, drowS, Hinv, self._gRR, self._gPyN,
+                self._J0k, self._damped, self._gravity, self._cu, self._Cbuf, self._Jeye, self._gPyNk,
+                self._price, self._kap2, self._ccen, self._chw, self._chw_eps, self._dreg, self._dsoft,
+                self._dprice, self._sym, self._l1_only, self._lo, self._hi, self._tol2, self._c.max_iter,
+                self._c.max_set_changes, n2, k3)
+            if status != _k.MORE:
+                break
+        self.last_iterations += int(ist[2])
+        self.last_inner = int(ist[1])
+        if status != _k.DONE:
+            self._as_settled = bool(ist[3])
+            return None
+        return z, u, sg, op
 
     # --- bounds active: Gauss-Newton SQP with DAQP, per joint --------------------------------
     def _sqp(self, z: np.ndarray, x0: np.ndarray, reference: np.ndarray) -> np.ndarray:

@@ -86,7 +86,7 @@ def bench_mpc(targets: np.ndarray, timing: Timing | None = None, config: MPCConf
     lo, hi = problem.config.torque_bounds
     fast_s, ipopt_s = _stats(tf[w:]), _stats(ti[w:])
     per_path = {}
-    for name in ("newton", "active-set", "qp"):
+    for name in ("newton", "active-set", "clipped", "qp"):
         m = paths == name
         mt = m.copy()
         mt[:w] = False
