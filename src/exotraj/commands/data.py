@@ -1,4 +1,4 @@
-"""``exotraj data summary`` and ``exotraj data convert``."""
+"""``exotraj data summary``, ``exotraj data convert`` and ``exotraj data import``."""
 
 from __future__ import annotations
 
@@ -21,6 +21,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--out", required=True, help="output dataset folder")
     c.add_argument("--format", default="parquet", choices=["parquet", "csv"])
     c.set_defaults(func=cmd_convert)
+    i = dsub.add_parser("import", help="import another device's logs with a TOML map (docs/import.md)")
+    i.add_argument("--from", dest="source", required=True, help="folder of the device's CSV/Parquet logs")
+    i.add_argument("--map", required=True, help="import map (TOML), e.g. maps/tmech-hipexo.toml")
+    i.add_argument("--out", required=True, help="output dataset folder (open format; read it with --dataset exotraj)")
+    i.add_argument("--format", default="parquet", choices=["parquet", "csv"])
+    i.add_argument("--overwrite", action="store_true", help="replace an earlier import in --out")
+    i.add_argument("--json", default=None, help="also write the per-file report as JSON to this path ('-': stdout)")
+    i.set_defaults(func=cmd_import)
     p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
 
 
@@ -38,4 +46,24 @@ def cmd_convert(args: argparse.Namespace) -> int:
     trials = load_from_args(args)
     write_dataset(trials, Path(args.out), args.format)
     print(f"wrote {len(trials)} trials to {args.out} ({args.format} + JSON sidecars)")
+    return 0
+
+
+def cmd_import(args: argparse.Namespace) -> int:
+    import sys
+
+    from tqdm import tqdm
+
+    from exotraj.commands.common import write_json
+    from exotraj.data.importer import import_folder, load_map, report_table, write_import
+
+    imap = load_map(args.map)
+    trials, reports = import_folder(Path(args.source), imap, progress=lambda files: tqdm(
+        files, desc="import", unit="file", file=sys.stderr, disable=not sys.stderr.isatty()))
+    write_import(trials, reports, imap, Path(args.source), Path(args.out), args.format, args.overwrite)
+    print(report_table(reports))
+    print(f"wrote {len(trials)} trials to {args.out} ({args.format} + JSON sidecars, report in "
+          f"{Path(args.out) / 'import_report.json'}); read with --dataset exotraj --root {args.out}")
+    if args.json:
+        write_json({"files": [r.to_dict() for r in reports]}, args.json)
     return 0
