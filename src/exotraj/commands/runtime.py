@@ -119,7 +119,16 @@ def _print_summary(s: dict) -> None:
     ade = s["online_ade"]
     print(f"ticks {s['ticks']} ({s['duration_s']} s, {s['clock']}), loop {s['loop_hz']} Hz, "
           f"deadline misses {s['deadline_misses']}")
+    mc = s.get("deadline_miss_causes") or {}
+    if s["deadline_misses"]:
+        print(f"  misses by cause: own work {mc.get('own_work', 0)}, woke late {mc.get('woke_late', 0)}, "
+              f"paused in the tick {mc.get('paused_in_tick', 0)}")
     print(f"tick (MPC + I/O): {ms(s['tick_ms'])}")
+    sv = s.get("solver") or {}
+    if sv.get("paths"):
+        shares = ", ".join(f"{k} {100 * v['share']:.2f} %" for k, v in sv["paths"].items())
+        print(f"solver paths: {shares}; slowest solve {sv['max_solve_ms']:.3f} ms, "
+              f"{sv['solves_over_1ms']} over 1 ms")
     print(f"inference:        {ms(s['inference_ms'])}")
     print(f"predictions {s['predictions']}, late {s['late_predictions']}, on time "
           f"{s['inference_on_time_fraction']}")

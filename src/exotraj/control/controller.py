@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import time
 from abc import ABC, abstractmethod
 from typing import Callable
 
@@ -22,12 +23,24 @@ from exotraj.errors import ConfigError, ExotrajError
 from exotraj.timing import Timing
 
 
+#: solver paths a controller step can take, by code (the run log stores the code)
+SOLVER_PATHS = ("none", "newton", "active-set", "clipped", "qp", "ipopt", "pd")
+PATH_CODE = {p: i for i, p in enumerate(SOLVER_PATHS)}
+
+
 class Controller(ABC):
-    """``reset()`` before a new recording; ``step(state, reference) -> torque (2,)``."""
+    """``reset()`` before a new recording; ``step(state, reference) -> torque (2,)``.
+
+    After a step: ``last_path`` (one of :data:`SOLVER_PATHS`), ``last_iterations`` and
+    ``last_solve_s`` (the solver's own wall time) say what that step did.
+    """
 
     #: reference rows the controller reads (row 0 = now)
     ref_steps: int
     name: str
+    last_path: str = "none"
+    last_iterations: int = 0
+    last_solve_s: float = 0.0
 
     @abstractmethod
     def reset(self) -> None: ...
@@ -43,12 +56,23 @@ class MPCController(Controller):
         self.solver = solver
         self.name = name
         self.ref_steps = solver.problem.N + 1
+        self._timed = hasattr(solver, "last_solve_s")
 
     def reset(self) -> None:
         self.solver.reset()
 
     def step(self, state: np.ndarray, reference: np.ndarray) -> np.ndarray:
-        return self.solver.solve(state, reference)[:, 0].copy()
+        s = self.solver
+        if self._timed:
+            u = s.solve(state, reference)
+            self.last_solve_s = s.last_solve_s
+        else:
+            t0 = time.perf_counter()
+            u = s.solve(state, reference)
+            self.last_solve_s = time.perf_counter() - t0
+        self.last_path = getattr(s, "last_path", "") or "ipopt"
+        self.last_iterations = int(getattr(s, "last_iterations", 0))
+        return u[:, 0].copy()
 
 
 class PDController(Controller):
@@ -59,6 +83,8 @@ class PDController(Controller):
 
     def reset(self) -> None:
         pass
+
+    last_path = "pd"
 
     def step(self, state: np.ndarray, reference: np.ndarray) -> np.ndarray:
         return self.law.torque(state, reference)

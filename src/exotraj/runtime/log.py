@@ -21,7 +21,8 @@ import numpy as np
 
 from exotraj.runtime.slots import BoundedQueue
 
-INT_COLUMNS = ("tick", "seq", "session", "new_sample", "pred_id", "pred_age", "safety_state", "deadline_miss")
+INT_COLUMNS = ("tick", "seq", "session", "new_sample", "pred_id", "pred_age", "safety_state", "deadline_miss",
+               "solver_path", "solver_iters")
 
 
 def journal_path(path: str | Path) -> Path:

@@ -36,7 +36,14 @@ def _columns(channels: tuple[str, ...]) -> list[str]:
             "state_angle_l", "state_angle_r", "state_vel_l", "state_vel_r",
             "ref_angle_l", "ref_angle_r", "ref_vel_l", "ref_vel_r", "pred_id", "pred_age",
             "torque_cmd_l", "torque_cmd_r", "torque_l", "torque_r",
-            *[f"{s}_us" for s in STAGES], "tick_us", "infer_sync_us", "safety_state", "deadline_miss"]
+            *[f"{s}_us" for s in STAGES], "tick_us", "infer_sync_us", "safety_state", "deadline_miss",
+            *EXTRA_COLUMNS]
+
+
+#: per tick: the controller's solver path (code in exotraj.control.controller.SOLVER_PATHS),
+#: its iterations and own solve time, and the tick thread's CPU time (to tell a tick whose own
+#: work overran from one the machine delayed)
+EXTRA_COLUMNS = ("solver_path", "solver_iters", "solve_us", "tick_cpu_us")
 
 
 class RuntimeLoop:
@@ -203,6 +210,10 @@ class RuntimeLoop:
         c_cmd = col["torque_cmd_l"]
         c_stage = col["read_us"]
         c_tick = col["tick_us"]
+        c_path = col["solver_path"]
+        from exotraj.control.controller import PATH_CODE
+        path_code = PATH_CODE
+        cpu_ns = time.thread_time_ns
         inf_timeout_ns = int(self.cfg.safety.inference_timeout_s * 1e9)
         ctrl = self.controller
         last_seq = None
@@ -216,6 +227,7 @@ class RuntimeLoop:
             tick = self.ticks
             late = dl.wait()
             t0 = pc()
+            c0 = cpu_ns()
             # -- read ------------------------------------------------------------------------------
             frame = dev.read()
             t1 = pc()
@@ -300,6 +312,7 @@ class RuntimeLoop:
                 safety.fault(tick, f"device_error: {type(e).__name__}: {e}")
                 self.stop_reason = "device_error"
             t7 = pc()
+            c7 = cpu_ns()
             # -- log row -----------------------------------------------------------------------------
             row = rec.cur[rec.r]
             row[0] = tick
@@ -333,6 +346,13 @@ class RuntimeLoop:
             row[c_tick + 1] = t_sync * 1e-3
             row[c_tick + 2] = safety.state
             row[c_tick + 3] = 1.0 if dl.end() else 0.0
+            if u is not None:
+                row[c_path] = path_code.get(getattr(ctrl, "last_path", "none"), 0)
+                row[c_path + 1] = getattr(ctrl, "last_iterations", 0)
+                row[c_path + 2] = getattr(ctrl, "last_solve_s", 0.0) * 1e6
+            else:
+                row[c_path] = 0
+            row[c_path + 3] = (c7 - c0) * 1e-3
             rec.commit()
             self.ticks += 1
             # -- stop conditions -----------------------------------------------------------------------

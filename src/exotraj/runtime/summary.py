@@ -68,6 +68,47 @@ def online_ade(loop, table: np.ndarray) -> dict:
             "predictions": len(errs)}
 
 
+def solver_paths(table: np.ndarray, col: dict) -> dict:
+    """Per solver path: ticks, share of the controller's ticks, solve time percentiles (ms), median
+    iterations; plus the slowest solve and how many took over 1 ms."""
+    from exotraj.control.controller import SOLVER_PATHS
+
+    if "solver_path" not in col or len(table) == 0:
+        return {}
+    code = table[:, col["solver_path"]]
+    solve_ms = table[:, col["solve_us"]] * 1e-3
+    iters = table[:, col["solver_iters"]]
+    ran = np.isfinite(code) & (code > 0)
+    n = int(ran.sum())
+    out: dict = {"steps": n, "paths": {}}
+    for i, name in enumerate(SOLVER_PATHS):
+        m = ran & (code == i)
+        if i == 0 or not m.any():
+            continue
+        out["paths"][name] = {"ticks": int(m.sum()), "share": round(float(m.sum()) / n, 6),
+                              "solve_ms": _pct(solve_ms[m]),
+                              "median_iterations": float(np.median(iters[m]))}
+    sm = solve_ms[ran]
+    out["max_solve_ms"] = round(float(sm.max()), 4) if n else None
+    out["solves_over_1ms"] = int((sm > 1.0).sum()) if n else 0
+    return out
+
+
+def miss_split(table: np.ndarray, col: dict, dt: float) -> dict:
+    """Deadline misses by cause: ``own_work`` (the tick's CPU time alone exceeded the period: a
+    slow controller), else the machine: ``woke_late`` (the wake-up came later than the time the
+    tick then spent off the CPU) or ``paused_in_tick`` (the process lost the CPU while working)."""
+    if "tick_cpu_us" not in col or len(table) == 0:
+        return {"own_work": 0, "woke_late": 0, "paused_in_tick": 0}
+    miss = table[:, col["deadline_miss"]] > 0
+    cpu = table[:, col["tick_cpu_us"]]
+    wall = table[:, col["tick_us"]] + np.nan_to_num(table[:, col["infer_sync_us"]])
+    late = table[:, col["wake_late_us"]]
+    own = miss & (cpu > dt * 1e6)
+    woke = miss & ~own & (late >= wall - cpu)
+    return {"own_work": int(own.sum()), "woke_late": int(woke.sum()), "paused_in_tick": int((miss & ~own & ~woke).sum())}
+
+
 def summarize(loop) -> dict:
     table = loop.recorder.table()
     col = loop.recorder.col
@@ -90,6 +131,7 @@ def summarize(loop) -> dict:
         round(1.0 / dt, 2),
         "speed_x_realtime": round(sim_s / loop.wall_s, 2) if loop.wall_s > 0 else None,
         "deadline_misses": int(dl.misses) if dl else 0,
+        "deadline_miss_causes": miss_split(table, col, dt),
         "skipped_ticks": int(dl.skipped) if dl else 0,
         "max_wake_late_ms": round(dl.max_late_ns * 1e-6, 4) if dl else None,
         "tick_ms": _pct(table[:, col["tick_us"]] * 1e-3) if ticks else _pct([]),
@@ -111,10 +153,13 @@ def summarize(loop) -> dict:
         "stop_reason": loop.stop_reason,
         "repeated_samples": loop.repeated_samples,
         "controller": loop.controller_name,
+        "solver": solver_paths(table, col),
         "rt_priority_applied": loop.rt_priority_applied,
         "device": loop.device.stats() if hasattr(loop.device, "stats") else {},
         "timing": loop.timing.to_dict(),
     }
+    if hasattr(loop.device, "can_stats"):  # frames, lost / late replies, error codes, bus errors
+        out["can"] = loop.device.can_stats()
     if loop.cfg.log_path:
         out["log"] = str(loop.cfg.log_path)
     return out
