@@ -142,8 +142,8 @@ class RuntimeConfig:
             raise ConfigError(f"inference_threads must be an integer >= 1 or None, got {self.inference_threads!r}")
         if self.rt_priority is not None and (not isinstance(self.rt_priority, int) or not 1 <= self.rt_priority <= 99):
             raise ConfigError(f"rt_priority must be an integer in 1..99 or None, got {self.rt_priority!r}")
-        if self.log_path is not None and not str(self.log_path).endswith((".parquet", ".csv")):
-            raise ConfigError(f"log path must end in .parquet or .csv, got {self.log_path!r}")
+        if self.log_path is not None and not str(self.log_path).endswith((".parquet", ".csv", ".mcap")):
+            raise ConfigError(f"log path must end in .parquet, .csv or .mcap, got {self.log_path!r}")
 
     def to_dict(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in fields(self)}

@@ -9,6 +9,8 @@ flushes, so a crash loses at most the last second:
   chunks go to an Arrow IPC stream journal beside it (``OUT.parquet.journal.arrows``), each
   flushed; a clean close converts it to ``OUT.parquet`` and removes the journal.
   :func:`read_log` reads either, recovering every complete chunk of a journal left by a crash.
+- ``.mcap``: each chunk becomes MCAP messages on named topics, then the MCAP chunk is flushed
+  (:mod:`exotraj.runtime.mcap_log`); :func:`read_log` joins the topics back into the table.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ class LogWriter:
     def __init__(self, path: str | Path, columns: list[str]) -> None:
         self.path = Path(path)
         self.columns = list(columns)
-        self.kind = "csv" if self.path.suffix == ".csv" else "parquet"
+        self.kind = {".csv": "csv", ".mcap": "mcap"}.get(self.path.suffix, "parquet")
         self._q: BoundedQueue = BoundedQueue(4096, drop="oldest")
         self._stop = False
         self.rows_written = 0
@@ -46,6 +48,10 @@ class LogWriter:
             self._f = open(self.path, "w", buffering=1 << 16)
             self._f.write(",".join(self.columns) + "\n")
             self._f.flush()
+        elif self.kind == "mcap":
+            from exotraj.runtime.mcap_log import McapTickWriter
+
+            self._mcap = McapTickWriter(self.path, self.columns)
         else:
             import pyarrow as pa
 
@@ -62,6 +68,9 @@ class LogWriter:
         import io
 
         one = np.zeros((1, len(self.columns)))
+        if self.kind == "mcap":
+            self._mcap.topics.messages(one[0])  # (json and the topic tables, without writing)
+            return
         if self.kind == "csv":
             np.savetxt(io.StringIO(), one, fmt="%.9g", delimiter=",")
         else:
@@ -70,6 +79,11 @@ class LogWriter:
             self._w.write_batch(pa.RecordBatch.from_arrays([pa.array(one[:0, j]) for j in range(one.shape[1])],
                                                            schema=self._schema))
             self._sink.flush()
+
+    def attach(self, loop) -> None:
+        """The loop that feeds this log (the MCAP log records its predictions and safety events)."""
+        if self.kind == "mcap":
+            self._mcap.attach(loop)
 
     def put(self, chunk: np.ndarray) -> None:
         self._q.put_nowait(chunk)
@@ -80,6 +94,8 @@ class LogWriter:
         if self.kind == "csv":
             np.savetxt(self._f, chunk, fmt="%.9g", delimiter=",")
             self._f.flush()
+        elif self.kind == "mcap":
+            self._mcap.write_rows(chunk)
         else:
             import pyarrow as pa
 
@@ -107,6 +123,9 @@ class LogWriter:
         self._thread.join(30)
         if self.kind == "csv":
             self._f.close()
+            return
+        if self.kind == "mcap":
+            self._mcap.close(self.metadata)
             return
         import pyarrow.parquet as pq
 
@@ -151,12 +170,16 @@ def _typed(table):
 
 
 def read_log(path: str | Path):
-    """The log as a pandas DataFrame (``.csv``, ``.parquet``, or a crashed run's journal)."""
+    """The log as a pandas DataFrame (``.csv``, ``.parquet``, ``.mcap``, or a crashed run's journal)."""
     import pandas as pd
 
     path = Path(path)
     if path.suffix == ".csv":
         return pd.read_csv(path)
+    if path.suffix == ".mcap":
+        from exotraj.runtime.mcap_log import read_mcap_log
+
+        return read_mcap_log(path)
     if path.exists():
         return pd.read_parquet(path)
     j = journal_path(path)

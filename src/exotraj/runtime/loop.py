@@ -88,6 +88,8 @@ class RuntimeLoop:
         self.columns = _columns(self.channels)
         self.writer = LogWriter(cfg.log_path, self.columns) if cfg.log_path else None
         self.recorder = TickRecorder(self.columns, max(1, int(round(cfg.log_flush_s / t.dt))), self.writer)
+        if self.writer is not None:
+            self.writer.attach(self)  # the MCAP log also records predictions and safety events
         self.predictions: list[tuple[int, int, np.ndarray]] = []  # (base tick, session, pred)
         self.inference_compute_ns: list[int] = []
         self.inference_latency_ns: list[int] = []
@@ -223,6 +225,7 @@ class RuntimeLoop:
         stop_on_fault = self.cfg.stop_on_fault
         stages = np.zeros(len(STAGES))
         has_dev_stop = hasattr(dev, "stop_requested")
+        dev_fault = getattr(dev, "pop_fault", None)  # devices that detect their own faults (CAN)
         while n_ticks is None or self.ticks < n_ticks:
             tick = self.ticks
             late = dl.wait()
@@ -237,6 +240,10 @@ class RuntimeLoop:
                 self._stop_flag = True
             if self._stop_flag and not safety.faulted:
                 safety.stop(tick, "stop_requested")
+            if dev_fault is not None:
+                reason = dev_fault()
+                if reason is not None:
+                    safety.fault(tick, reason)
             # -- sensor checks -----------------------------------------------------------------------
             if new:
                 last_seq = frame.seq

@@ -54,8 +54,17 @@ class Device(Protocol):
 
 def open_device(spec: str, *, dataset: str | None = None, loop: bool = True, max_duration_s: float | None = None,
                 **kw) -> Device:
-    """``replay:PATH`` or ``tcp:HOST:PORT`` (see :mod:`.replay`, :mod:`.tcp`)."""
+    """``replay:PATH``, ``tcp:HOST:PORT`` or ``can:INTERFACE:CHANNEL`` (see :mod:`.replay`, :mod:`.tcp`,
+    :mod:`.can`; for CAN, ``kw`` are :class:`.can.CanDeviceConfig` fields)."""
     kind, _, rest = spec.partition(":")
+    if kind == "can":
+        from exotraj.runtime.devices.can import CanDevice, CanDeviceConfig
+
+        interface, _, channel = rest.partition(":")
+        if not interface or not channel:
+            raise ExotrajError(f"--device {spec!r}: expected can:INTERFACE:CHANNEL (e.g. can:socketcan:can0, "
+                               "can:udp_multicast:exo)")
+        return CanDevice(CanDeviceConfig(interface=interface, channel=channel, **kw))
     if kind == "replay" and rest:
         from exotraj.runtime.devices.replay import ReplayDevice
 
@@ -67,4 +76,4 @@ def open_device(spec: str, *, dataset: str | None = None, loop: bool = True, max
         if not port.isdigit():
             raise ExotrajError(f"--device {spec!r}: expected tcp:HOST:PORT (e.g. tcp:127.0.0.1:5555)")
         return TcpDevice(host or "127.0.0.1", int(port), **kw)
-    raise ExotrajError(f"--device {spec!r}: expected replay:PATH or tcp:HOST:PORT")
+    raise ExotrajError(f"--device {spec!r}: expected replay:PATH, tcp:HOST:PORT or can:INTERFACE:CHANNEL")

@@ -1,0 +1,475 @@
+"""AK-series hip motors on a CAN bus as a runtime device (``--device can:INTERFACE:CHANNEL``).
+
+One bus (``python-can``: ``socketcan`` on Linux hardware, ``virtual`` in tests, ``udp_multicast``
+to reach ``exotraj motor-sim`` in another process), one motor per hip in MIT mode
+(:mod:`.ak_codec`). ``open`` enters motor mode (and zeros, if asked), each tick ``write`` sends a
+torque-only command (Kp = Kd = 0) to both motors, and the next tick's ``read`` collects both
+replies: motor position (unwrapped across the code range) and velocity become hip flexion angle
+and velocity through a sign and an offset per side; reply torque, temperature and error code are
+channels too. ``close`` sends zero torque and exits motor mode (the loop calls it on a stop and
+in its ``finally``, so on a crash too).
+
+Faults, reported through :meth:`CanDevice.pop_fault` to the safety layer (which fades torque to
+zero and logs the reason): a reply still missing after ``reply_timeout_ticks`` ticks (late),
+a reply that never came (lost: fewer replies than commands once replies resume), a non-zero
+error code, a temperature above ``temperature_limit_c``, and bus errors (error frames, a failed
+send or receive). While a reply is missing the tick gets no new frame (the loop holds the last
+sample). Replies are counted per motor against commands sent, since the MIT reply carries no
+sequence number: ``k`` replies arriving together answer ``k`` commands, ``k - 1`` of them late.
+"""
+
+from __future__ import annotations
+
+import atexit
+import ipaddress
+import math
+import time
+import zlib
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from exotraj.data.channels import HIP_ANGLE, HIP_TORQUE, HIP_VELOCITY
+from exotraj.errors import ConfigError, ExotrajError
+from exotraj.runtime.devices import ak_codec as ak
+from exotraj.runtime.devices.base import SensorFrame
+
+SIDE_NAMES = {"l": "left", "r": "right"}
+UDP_PORT = 43113
+
+
+def motor_channels() -> tuple[str, ...]:
+    """The channels a motor pair gives, in frame order."""
+    return (HIP_ANGLE["l"], HIP_ANGLE["r"], HIP_VELOCITY["l"], HIP_VELOCITY["r"], HIP_TORQUE["l"], HIP_TORQUE["r"],
+            "motor_temperature_l_degC", "motor_temperature_r_degC", "motor_error_l", "motor_error_r")
+
+
+def require_python_can():
+    try:
+        import can
+    except ModuleNotFoundError:
+        raise ExotrajError("the CAN device needs python-can: pip install 'exotraj[can]'") from None
+    return can
+
+
+def resolve_channel(interface: str, channel: str) -> str:
+    """``udp_multicast`` wants a multicast group address; a plain name (``exo``) is mapped to a
+    stable address in 239.255.0.0/16 (administratively scoped) so both processes agree on it."""
+    if interface != "udp_multicast":
+        return channel
+    try:
+        ipaddress.ip_address(channel)
+        return channel
+    except ValueError:
+        h = zlib.crc32(channel.encode())
+        return f"239.255.{(h >> 8) & 0xFF}.{max(1, h & 0xFF)}"
+
+
+def open_bus(interface: str, channel: str, **kw):
+    can = require_python_can()
+    ch = resolve_channel(interface, channel)
+    if interface == "udp_multicast":
+        kw.setdefault("port", UDP_PORT)
+    try:
+        return can.Bus(interface=interface, channel=ch, **kw)
+    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as e:
+        raise ExotrajError(f"can:{interface}:{channel}: cannot open the bus ({type(e).__name__}: {e})") from None
+
+
+@dataclass(frozen=True)
+class MotorSide:
+    """One hip's motor: hip angle = sign * motor position + offset; motor torque = sign * hip torque."""
+
+    side: str
+    motor_id: int
+    sign: float = 1.0
+    offset_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.side not in SIDE_NAMES:
+            raise ConfigError(f"motor side must be 'l' or 'r', got {self.side!r}")
+        if not isinstance(self.motor_id, int) or not 1 <= self.motor_id <= 0x7FF:
+            raise ConfigError(f"motor id of the {SIDE_NAMES[self.side]} hip must be an integer in 1..2047, "
+                              f"got {self.motor_id!r}")
+        if self.sign not in (1, -1, 1.0, -1.0):
+            raise ConfigError(f"motor sign of the {SIDE_NAMES[self.side]} hip must be +1 or -1, got {self.sign!r}")
+        if not math.isfinite(self.offset_rad):
+            raise ConfigError(f"motor offset of the {SIDE_NAMES[self.side]} hip must be finite")
+
+    @property
+    def label(self) -> str:
+        return f"motor {self.motor_id} ({SIDE_NAMES[self.side]})"
+
+
+def parse_motors(spec: str) -> tuple[MotorSide, MotorSide]:
+    """``left=1,right=2`` (``l=``/``r=`` too) -> the two sides."""
+    ids: dict[str, int] = {}
+    for part in filter(None, (p.strip() for p in str(spec).split(","))):
+        k, sep, v = part.partition("=")
+        side = {"left": "l", "l": "l", "right": "r", "r": "r"}.get(k.strip().lower())
+        if not sep or side is None or not v.strip().lstrip("+").isdigit():
+            raise ConfigError(f"--motors {spec!r}: expected left=ID,right=ID (e.g. left=1,right=2)")
+        ids[side] = int(v)
+    if set(ids) != {"l", "r"}:
+        raise ConfigError(f"--motors {spec!r}: give both sides, e.g. left=1,right=2")
+    if ids["l"] == ids["r"]:
+        raise ConfigError(f"--motors {spec!r}: the two motors need different ids")
+    return MotorSide("l", ids["l"]), MotorSide("r", ids["r"])
+
+
+def parse_side_values(spec: str, what: str) -> dict[str, float]:
+    out = {}
+    for part in filter(None, (p.strip() for p in str(spec).split(","))):
+        k, _, v = part.partition("=")
+        side = {"left": "l", "l": "l", "right": "r", "r": "r"}.get(k.strip().lower())
+        try:
+            out[side] = float(v)
+        except ValueError:
+            side = None
+        if side is None:
+            raise ConfigError(f"{what} {spec!r}: expected left=VALUE,right=VALUE")
+    return out
+
+
+@dataclass(frozen=True)
+class CanDeviceConfig:
+    """The CAN device. ``limits``: overrides of the model's MIT ranges (:class:`ak_codec.MotorLimits`
+    fields), checked. ``torque_limit_nm``: an extra clamp on the command below the code range
+    (the safety layer clamps first; this guards the wire). ``reply_timeout_ticks``: ticks a reply
+    may be missing (the last sample is held) before it is a fault. ``reply_wait_s``: how long
+    ``read`` may wait for outstanding replies (0 on real time: the reply to the previous tick's
+    command had a whole tick to arrive; > 0 makes virtual-clock tests with a threaded simulator
+    deterministic)."""
+
+    interface: str = "virtual"
+    channel: str = "exo"
+    motors: tuple[MotorSide, MotorSide] = (MotorSide("l", 1), MotorSide("r", 2))
+    model: str = "ak80-9"
+    firmware: str = "v1"
+    limits: dict = field(default_factory=dict)
+    host_id: int = 0
+    zero_on_start: bool = False
+    temperature_limit_c: float = 70.0
+    reply_timeout_ticks: int = 1
+    reply_wait_s: float = 0.0
+    open_timeout_s: float = 2.0
+    torque_limit_nm: float | None = None
+    sample_rate_hz: float = 200.0
+    bus_kwargs: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if len(self.motors) != 2 or {m.side for m in self.motors} != {"l", "r"}:
+            raise ConfigError("the CAN device needs one motor per side (l and r)")
+        if len({m.motor_id for m in self.motors} | {self.host_id}) != 3:
+            raise ConfigError(f"motor ids {[m.motor_id for m in self.motors]} and host id {self.host_id} must differ")
+        ak.limits_for(self.model, self.firmware, **self.limits)  # refuses V3, checks overrides
+        for name in ("temperature_limit_c", "open_timeout_s", "sample_rate_hz"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ConfigError(f"can.{name} must be a finite number > 0, got {v!r}")
+        if not isinstance(self.reply_timeout_ticks, int) or self.reply_timeout_ticks < 0:
+            raise ConfigError(f"can.reply_timeout_ticks must be an integer >= 0, got {self.reply_timeout_ticks!r}")
+        if not math.isfinite(self.reply_wait_s) or self.reply_wait_s < 0:
+            raise ConfigError(f"can.reply_wait_s must be >= 0, got {self.reply_wait_s!r}")
+        if self.torque_limit_nm is not None and not (math.isfinite(self.torque_limit_nm) and self.torque_limit_nm > 0):
+            raise ConfigError(f"can.torque_limit_nm must be > 0, got {self.torque_limit_nm!r}")
+
+    @property
+    def motor_limits(self) -> ak.MotorLimits:
+        return ak.limits_for(self.model, self.firmware, **self.limits)
+
+    def ordered(self) -> tuple[MotorSide, MotorSide]:
+        return tuple(sorted(self.motors, key=lambda m: m.side))  # (l, r)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["motors"] = [asdict(m) for m in self.ordered()]
+        return d
+
+
+class _Samples:
+    """Per-tick durations (us) in preallocated chunks (no allocation on the tick)."""
+
+    def __init__(self, chunk: int = 4096) -> None:
+        self._chunks = [np.empty(chunk)]
+        self._n = 0
+
+    def add(self, us: float) -> None:
+        c = self._chunks[-1]
+        i = self._n % len(c)
+        if i == 0 and self._n:
+            c = np.empty(len(c))
+            self._chunks.append(c)
+        c[i] = us
+        self._n += 1
+
+    def values(self) -> np.ndarray:
+        return np.concatenate(self._chunks)[: self._n]
+
+    def pct_ms(self) -> dict:
+        x = self.values() * 1e-3
+        if len(x) == 0:
+            return {"p50": None, "p99": None, "max": None}
+        p50, p99 = np.percentile(x, [50, 99])
+        return {"p50": round(float(p50), 4), "p99": round(float(p99), 4), "max": round(float(x.max()), 4)}
+
+
+class CanDevice:
+    """Two AK motors in MIT mode on one bus (see the module doc). ``bus``: an open python-can bus to
+    use instead of opening ``cfg.interface``/``cfg.channel`` (tests)."""
+
+    def __init__(self, cfg: CanDeviceConfig, bus=None) -> None:
+        self.can = require_python_can()
+        self.cfg = cfg
+        self.lim = cfg.motor_limits
+        self.sides = cfg.ordered()
+        self.channel_names = motor_channels()
+        self.sample_rate_hz = cfg.sample_rate_hz
+        self._idx = {m.motor_id: i for i, m in enumerate(self.sides)}
+        self._sign = np.array([float(m.sign) for m in self.sides])
+        self._offset = np.array([m.offset_rad for m in self.sides])
+        tmax = min(-self.lim.t_min, self.lim.t_max)
+        self._tclamp = min(tmax, cfg.torque_limit_nm) if cfg.torque_limit_nm else tmax
+        self._bus = bus
+        self._own_bus = bus is None
+        self._unwrap = [ak.Unwrapper(self.lim.p_min, self.lim.p_max) for _ in self.sides]
+        self._msgs = [self.can.Message(arbitration_id=m.motor_id, data=bytearray(8), is_extended_id=False)
+                      for m in self.sides]
+        n = len(self.sides)
+        self._pos = np.zeros(n)
+        self._vel = np.zeros(n)
+        self._tq = np.zeros(n)
+        self._temp = np.zeros(n)
+        self._err = np.zeros(n, dtype=np.int64)
+        self._fresh = np.zeros(n, dtype=bool)
+        self._got = np.zeros(n, dtype=np.int64)
+        self._pending = np.zeros(n, dtype=np.int64)
+        self._missing = np.zeros(n, dtype=np.int64)
+        self._lost = np.zeros(n, dtype=np.int64)
+        self._values = np.zeros(len(self.channel_names))
+        self._frame = SensorFrame(0, 0.0, self._values, self.channel_names)
+        self._seq = 0
+        self._t0 = 0.0
+        self._faults: list[str] = []
+        self._fault_kinds: set[tuple[str, int]] = set()
+        self._open = False
+        self._finished = False
+        self.read_us = _Samples()
+        self.write_us = _Samples()
+        self.counts = {"frames_sent": 0, "frames_received": 0, "replies": 0, "lost_replies": 0, "late_replies": 0,
+                       "missing_ticks": 0, "bus_errors": 0, "other_frames": 0, "extended_frames": 0,
+                       "over_temperature": 0}
+        self.error_codes: dict[str, int] = {}
+        self.max_temperature_c = np.full(n, -np.inf)
+        self.closed_with: list[str] = []
+
+    # -- faults -------------------------------------------------------------------------------------
+    def _fault(self, kind: str, i: int, detail: str) -> None:
+        """Queue a fault for the safety layer; one report per kind and motor (counts keep counting)."""
+        key = (kind, i)
+        if key not in self._fault_kinds:
+            self._fault_kinds.add(key)
+            who = self.sides[i].label if i >= 0 else f"bus {self.cfg.interface}:{self.cfg.channel}"
+            self._faults.append(f"{kind}: {who}: {detail}")
+
+    def pop_fault(self) -> str | None:
+        """The next fault not yet reported (the loop hands it to the safety layer), or None."""
+        return self._faults.pop(0) if self._faults else None
+
+    # -- bus ----------------------------------------------------------------------------------------
+    def _send(self, msg) -> bool:
+        try:
+            self._bus.send(msg, timeout=0.001)
+        except self.can.CanError as e:
+            self.counts["bus_errors"] += 1
+            self._fault("can_bus_error", -1, f"send failed ({e})")
+            return False
+        self.counts["frames_sent"] += 1
+        return True
+
+    def _send_all(self, data: bytes) -> None:
+        for msg in self._msgs:
+            msg.data[:] = data
+            self._send(msg)
+
+    def _drain(self, timeout: float = 0.0) -> None:
+        """Take every frame waiting on the bus (the first wait up to ``timeout``)."""
+        bus, lim, idx, got, host = self._bus, self.lim, self._idx, self._got, self.cfg.host_id
+        while True:
+            try:
+                msg = bus.recv(timeout)
+            except self.can.CanError as e:
+                self.counts["bus_errors"] += 1
+                self._fault("can_bus_error", -1, f"receive failed ({e})")
+                return
+            if msg is None:
+                return
+            timeout = 0.0
+            self.counts["frames_received"] += 1
+            if msg.is_error_frame:
+                self.counts["bus_errors"] += 1
+                self._fault("can_bus_error", -1, "error frame on the bus")
+                continue
+            if msg.is_extended_id:
+                self.counts["extended_frames"] += 1
+                self._fault("can_protocol", -1, f"extended-id frame 0x{msg.arbitration_id:x}: "
+                            f"{ak.FIRMWARE_REFUSED['v3']}")
+                continue
+            data = msg.data
+            if msg.arbitration_id != host or len(data) < 8 or data[0] not in idx:
+                self.counts["other_frames"] += 1  # our own commands echoed, other nodes
+                continue
+            i = idx[data[0]]
+            r = ak.decode_reply(lim, data)
+            got[i] += 1
+            self.counts["replies"] += 1
+            self._pos[i] = self._unwrap[i](r.position)
+            self._vel[i] = r.velocity
+            self._tq[i] = r.torque
+            self._temp[i] = r.temperature_c
+            self._err[i] = r.error
+            if r.temperature_c > self.max_temperature_c[i]:
+                self.max_temperature_c[i] = r.temperature_c
+            if r.error:
+                name = f"{r.error}:{r.error_name}"
+                self.error_codes[name] = self.error_codes.get(name, 0) + 1
+                self._fault("can_motor_error", i, f"{r.error_name} (code {r.error})")
+            if r.temperature_c > self.cfg.temperature_limit_c:
+                self.counts["over_temperature"] += 1
+                self._fault("can_over_temperature", i,
+                            f"{r.temperature_c:.0f} C above the limit {self.cfg.temperature_limit_c:.0f} C")
+
+    def _wait_replies(self, what: str) -> None:
+        t_end = time.monotonic() + self.cfg.open_timeout_s
+        self._got[:] = 0
+        while (self._got == 0).any():
+            left = t_end - time.monotonic()
+            if left <= 0:
+                missing = [self.sides[i].label for i in np.flatnonzero(self._got == 0)]
+                raise ExotrajError(f"can:{self.cfg.interface}:{self.cfg.channel}: no reply to {what} from "
+                                   f"{', '.join(missing)} within {self.cfg.open_timeout_s:g} s (check power, "
+                                   "motor ids, bitrate and termination)")
+            self._drain(min(left, 0.05))
+
+    # -- device protocol ----------------------------------------------------------------------------
+    def open(self) -> None:
+        if self._bus is None:
+            self._bus = open_bus(self.cfg.interface, self.cfg.channel, **self.cfg.bus_kwargs)
+        self._open = True
+        atexit.register(self.close)
+        self._send_all(ak.ENTER_MOTOR_MODE)
+        self._wait_replies("enter motor mode")
+        if self.cfg.zero_on_start:
+            self._send_all(ak.SET_ZERO)
+            self._wait_replies("set zero")
+        for u in self._unwrap:
+            u.reset()
+        self._faults.clear()
+        self._fault_kinds.clear()
+        # One zero-torque command so that the first tick reads a reply, as every later one does.
+        self._send_all(ak.encode_command(self.lim))
+        self._pending[:] = 1
+        self._got[:] = 0
+        self._t0 = time.monotonic()
+
+    def read(self) -> SensorFrame | None:
+        if not self._open:
+            return None
+        t0 = time.perf_counter_ns()
+        got, pending = self._got, self._pending
+        got[:] = 0
+        self._drain()
+        if self.cfg.reply_wait_s > 0:
+            t_end = time.monotonic() + self.cfg.reply_wait_s
+            while (got < pending).any() and time.monotonic() < t_end:
+                self._drain(max(0.0, t_end - time.monotonic()))
+        for i in range(len(self.sides)):
+            g, p = int(got[i]), int(pending[i])
+            if g == 0:
+                if p:
+                    self._missing[i] += 1
+                    self.counts["missing_ticks"] += 1
+                    if self._missing[i] > self.cfg.reply_timeout_ticks:
+                        self._fault("can_reply_late", i, f"no reply for {self._missing[i]} ticks "
+                                    f"({self._missing[i] * 1e3 / self.sample_rate_hz:.0f} ms)")
+                continue
+            if g > 1:
+                self.counts["late_replies"] += g - 1
+            if p > g:
+                self.counts["lost_replies"] += p - g
+                self._lost[i] += p - g
+                self._fault("can_reply_lost", i, f"{p - g} of {p} commands got no reply")
+            elif g > p and self._lost[i]:  # replies counted lost came after all (out of order): late
+                k = min(int(self._lost[i]), g - p)
+                self._lost[i] -= k
+                self.counts["lost_replies"] -= k
+            pending[i] = 0
+            self._missing[i] = 0
+            self._fresh[i] = True
+        frame = None
+        if self._fresh.all():
+            self._fresh[:] = False
+            v = self._values
+            v[0:2] = self._sign * self._pos + self._offset
+            v[2:4] = self._sign * self._vel
+            v[4:6] = self._sign * self._tq
+            v[6:8] = self._temp
+            v[8:10] = self._err
+            fr = self._frame
+            fr.seq = self._seq
+            fr.timestamp = time.monotonic() - self._t0
+            self._seq += 1
+            frame = fr
+        self.read_us.add((time.perf_counter_ns() - t0) * 1e-3)
+        return frame
+
+    def write(self, torque: np.ndarray) -> None:
+        if not self._open:
+            return
+        t0 = time.perf_counter_ns()
+        c = self._tclamp
+        for i, msg in enumerate(self._msgs):
+            tau = self._sign[i] * float(torque[i])
+            tau = -c if tau < -c else c if tau > c else tau
+            msg.data[:] = ak.encode_command(self.lim, t=tau)
+            if self._send(msg):
+                self._pending[i] += 1
+        self.write_us.add((time.perf_counter_ns() - t0) * 1e-3)
+
+    def close(self) -> None:
+        """Zero torque, exit motor mode, release the bus (idempotent; also at interpreter exit)."""
+        if not self._open:
+            return
+        self._open = False
+        try:
+            atexit.unregister(self.close)
+        except Exception:
+            pass
+        try:
+            self._send_all(ak.encode_command(self.lim))
+            self.closed_with.append("zero_torque")
+            self._send_all(ak.EXIT_MOTOR_MODE)
+            self.closed_with.append("exit_motor_mode")
+            time.sleep(0.002)
+            self._drain()
+        finally:
+            if self._own_bus and self._bus is not None:
+                self._bus.shutdown()
+            self._finished = True
+
+    @property
+    def finished(self) -> bool:
+        return self._finished
+
+    def stats(self) -> dict:
+        return {"kind": "can", **self.can_stats()}
+
+    def can_stats(self) -> dict:
+        """The summary's ``can`` block: frames, lost and late replies, error codes, bus errors, timings."""
+        temps = {s.side: (None if not np.isfinite(t) else round(float(t), 1))
+                 for s, t in zip(self.sides, self.max_temperature_c)}
+        return {"interface": self.cfg.interface, "channel": self.cfg.channel, "model": self.cfg.model,
+                "firmware": self.cfg.firmware, "motors": {s.side: s.motor_id for s in self.sides},
+                **self.counts, "error_codes": dict(self.error_codes), "max_temperature_c": temps,
+                "read_ms": self.read_us.pct_ms(), "write_ms": self.write_us.pct_ms(),
+                "closed_with": list(self.closed_with)}

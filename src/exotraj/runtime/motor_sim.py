@@ -1,0 +1,301 @@
+"""Simulated AK motor firmware on a CAN bus (``exotraj motor-sim``; in-process in tests).
+
+Each simulated motor answers frames addressed to its id as MIT-mode firmware does: enter / exit
+motor mode and set zero (each answered with a state reply), and a command answered with one
+quantised reply (position wrapped into the code range, velocity, torque, temperature, error
+code). In motor mode the torque is the MIT law ``Kp (p_des - p) + Kd (v_des - v) + t_ff``
+clamped to the model's range; outside it, zero. The joint moves
+
+- ``replay``: as a recorded trial's hip angle and velocity (``advance="command"``: one sample per
+  command, deterministic; ``"time"``: by wall time since motor mode was entered), or
+- ``plant``: as the leg model of Eq. 11 (inertia, damping, gravity of the MPC's config, no
+  interaction torque) driven by the motor torque, one ``dt`` per command.
+
+Temperature follows a first-order model (heating with torque squared). :class:`SimFault` injects,
+per motor and command index: ``lost`` (no reply), ``late`` (the reply held back ``delay``
+commands), ``error`` (error ``code`` in the replies), ``over_temperature`` (temperature
+``value``), ``bus_error`` (an error frame instead of the reply).
+
+python-can's ``virtual`` interface does not cross processes: between processes use
+``udp_multicast`` (both sides map a channel name such as ``exo`` to the same group address).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from exotraj.data.channels import HIP_ANGLE, HIP_VELOCITY
+from exotraj.errors import ConfigError
+from exotraj.runtime.devices import ak_codec as ak
+from exotraj.runtime.devices.can import open_bus, require_python_can
+from exotraj.timing import Timing
+
+FAULT_KINDS = ("lost", "late", "error", "over_temperature", "bus_error")
+
+
+@dataclass(frozen=True)
+class SimFault:
+    kind: str
+    at: int  # the motor's command index (commands since motor mode was entered) it starts at
+    count: int | None = 1  # commands affected (None: to the end)
+    motor_id: int | None = None  # None: every motor
+    delay: int = 1  # late: replies held back this many commands
+    code: int = 2  # error: the error code
+    value: float = 90.0  # over_temperature: the temperature (deg C)
+
+    def __post_init__(self) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise ConfigError(f"motor-sim fault kind must be one of {FAULT_KINDS}, got {self.kind!r}")
+        if self.delay < 1:
+            raise ConfigError(f"motor-sim late fault delay must be >= 1 command, got {self.delay}")
+
+    def active(self, motor_id: int, k: int) -> bool:
+        return ((self.motor_id is None or self.motor_id == motor_id) and k >= self.at
+                and (self.count is None or k < self.at + self.count))
+
+
+def parse_fault(spec: str) -> SimFault:
+    """``KIND@AT[xCOUNT][:motor=ID][:code=N][:value=C][:delay=N]``, e.g. ``error@400:code=2:motor=1``."""
+    head, *opts = spec.split(":")
+    kind, _, rest = head.partition("@")
+    at, _, count = rest.partition("x")
+    try:
+        kw = {"kind": kind, "at": int(at), "count": int(count) if count else 1}
+        for o in opts:
+            k, _, v = o.partition("=")
+            k = {"motor": "motor_id"}.get(k, k)
+            if k not in ("motor_id", "code", "delay", "value"):
+                raise ValueError(k)
+            kw[k] = float(v) if k == "value" else int(v)
+    except ValueError:
+        raise ConfigError(f"--fault {spec!r}: expected KIND@AT[xCOUNT][:motor=ID][:code=N][:value=C][:delay=N]"
+                          ) from None
+    return SimFault(**kw)
+
+
+class SimMotor:
+    """One motor's firmware state."""
+
+    def __init__(self, motor_id: int, lim: ak.MotorLimits, side: int, ambient_c: float = 25.0) -> None:
+        self.id, self.lim, self.side = motor_id, lim, side
+        self.enabled = False
+        self.zero = 0.0
+        self.p_raw = 0.0  # joint position (motor side, before zeroing), rad
+        self.v = 0.0
+        self.tau = 0.0
+        self.temperature = ambient_c
+        self.commands = 0  # commands since motor mode was entered
+        self.t_enter = time.monotonic()
+        self.held: list[tuple[int, bytes]] = []  # late replies: (release at command index, data)
+        self.log: list[tuple[str, float]] = []  # ("cmd", torque) / ("enter"|"exit"|"zero", 0)
+
+    @property
+    def position(self) -> float:
+        """The reported position: relative to the zero, wrapped into the code range."""
+        lo, span = self.lim.p_min, self.lim.p_max - self.lim.p_min
+        return (self.p_raw - self.zero - lo) % span + lo
+
+
+class MotorSimulator:
+    """The simulated motors on one bus (see the module doc).
+
+    ``trajectory``: [T, 4] hip angle l, r and velocity l, r (rad, rad/s) for ``replay``; motor i
+    follows side ``sides[i]`` (0 left, 1 right) times ``signs[i]``.
+    """
+
+    def __init__(self, bus, motor_ids: list[int], lim: ak.MotorLimits, *, trajectory: np.ndarray | None = None,
+                 mode: str = "replay", advance: str = "command", sides: list[int] | None = None,
+                 signs: list[float] | None = None, host_id: int = 0, faults: list[SimFault] | None = None,
+                 timing: Timing | None = None, ambient_c: float = 25.0, heat_c_per_nm2: float = 0.05,
+                 thermal_tau_s: float = 60.0) -> None:
+        require_python_can()
+        import can
+
+        if mode not in ("replay", "plant"):
+            raise ConfigError(f"motor-sim mode must be replay or plant, got {mode!r}")
+        if advance not in ("command", "time"):
+            raise ConfigError(f"motor-sim advance must be command or time, got {advance!r}")
+        if mode == "replay" and (trajectory is None or np.asarray(trajectory).ndim != 2
+                                 or np.asarray(trajectory).shape[1] != 4 or len(trajectory) < 2):
+            raise ConfigError("motor-sim replay needs a trajectory [T >= 2, 4] (angle l, r, velocity l, r)")
+        self.can = can
+        self.bus = bus
+        self.lim = lim
+        self.mode, self.advance = mode, advance
+        self.timing = timing or Timing()
+        self.dt = self.timing.dt
+        self.traj = None if trajectory is None else np.asarray(trajectory, dtype=np.float64)
+        sides = sides if sides is not None else list(range(len(motor_ids)))
+        self.signs = [float(s) for s in (signs or [1.0] * len(motor_ids))]
+        self.motors = {mid: SimMotor(mid, lim, sides[i] % 2, ambient_c) for i, mid in enumerate(motor_ids)}
+        self._sign_of = {mid: self.signs[i] for i, mid in enumerate(motor_ids)}
+        self.host_id = host_id
+        self.faults = list(faults or [])
+        self.ambient_c, self.heat, self.tau_th = ambient_c, heat_c_per_nm2, thermal_tau_s
+        self.counts = {"received": 0, "replies": 0, "lost": 0, "late": 0, "error_frames": 0, "ignored": 0}
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self.error: str | None = None
+        if mode == "plant":
+            from exotraj.control.config import MPCConfig
+
+            c = MPCConfig()
+            self._plant = tuple(np.broadcast_to(np.asarray(x, dtype=float), (2,)).copy()
+                                for x in (c.inertia, c.damping, c.gravity))
+            if self.traj is not None:
+                for m in self.motors.values():
+                    m.p_raw = self._sign_of[m.id] * self.traj[0, m.side]
+
+    @classmethod
+    def from_recording(cls, bus, motor_ids, lim, path: str, dataset: str | None = None, **kw) -> "MotorSimulator":
+        from exotraj.runtime.devices.replay import load_trials
+
+        trials = load_trials(path, dataset)
+        traj = np.concatenate([t.matrix([HIP_ANGLE["l"], HIP_ANGLE["r"]]) for t in trials])
+        vel = []
+        for t in trials:
+            if all(HIP_VELOCITY[s] in t.channels for s in "lr"):
+                vel.append(t.matrix([HIP_VELOCITY["l"], HIP_VELOCITY["r"]]))
+            else:
+                a = t.matrix([HIP_ANGLE["l"], HIP_ANGLE["r"]])
+                vel.append(np.gradient(a, 1.0 / t.sample_rate_hz, axis=0))
+        traj = np.concatenate([traj, np.concatenate(vel)], axis=1)
+        return cls(bus, motor_ids, lim, trajectory=np.nan_to_num(traj), **kw)
+
+    # -- motion -------------------------------------------------------------------------------------
+    def _move(self, m: SimMotor) -> None:
+        s = self._sign_of[m.id]
+        if self.mode == "replay":
+            if self.advance == "command":
+                k = m.commands
+            else:
+                k = int((time.monotonic() - m.t_enter) / self.dt)
+            row = self.traj[k % len(self.traj)]
+            m.p_raw = s * row[m.side]
+            m.v = s * row[2 + m.side]
+        else:  # Eq. 11 explicit Euler in the hip frame, no interaction torque
+            inertia, damping, gravity = (x[m.side] for x in self._plant)
+            y, v, u = s * m.p_raw, s * m.v, s * m.tau
+            acc = (u - damping * v - gravity * np.sin(y)) / inertia
+            m.p_raw, m.v = s * (y + self.dt * v), s * (v + self.dt * acc)
+        m.temperature += self.dt * (self.heat * m.tau * m.tau - (m.temperature - self.ambient_c) / self.tau_th)
+
+    # -- frames -------------------------------------------------------------------------------------
+    def _reply_data(self, m: SimMotor, k: int | None = None) -> bytes:
+        """The reply to command ``k`` (None: to a special frame)."""
+        temp, err = m.temperature, 0
+        for f in self.faults if k is not None else ():
+            if f.active(m.id, k):
+                if f.kind == "error":
+                    err = f.code
+                elif f.kind == "over_temperature":
+                    temp = f.value
+        return ak.encode_reply(self.lim, m.id, m.position, m.v, m.tau, temp, err)
+
+    def _send(self, data: bytes | None, error_frame: bool = False) -> None:
+        if error_frame:
+            msg = self.can.Message(arbitration_id=0, is_error_frame=True, data=bytes(8), is_extended_id=False)
+            self.counts["error_frames"] += 1
+        else:
+            msg = self.can.Message(arbitration_id=self.host_id, data=data, is_extended_id=False)
+            self.counts["replies"] += 1
+        try:
+            self.bus.send(msg)
+        except self.can.CanError as e:
+            self.error = f"send failed: {e}"
+
+    def handle(self, msg) -> None:
+        """Answer one frame as the firmware would."""
+        if msg.is_error_frame or msg.is_extended_id or msg.arbitration_id not in self.motors or len(msg.data) != 8:
+            self.counts["ignored"] += 1  # our own replies echoed, other nodes
+            return
+        self.counts["received"] += 1
+        m = self.motors[msg.arbitration_id]
+        data = bytes(msg.data)
+        kind = ak.special_kind(data)
+        if kind is not None:
+            m.log.append((kind, 0.0))
+            if kind == "enter":
+                m.enabled, m.commands, m.t_enter = True, 0, time.monotonic()
+            elif kind == "exit":
+                m.enabled, m.tau = False, 0.0
+            else:
+                m.zero = m.p_raw
+            self._send(self._reply_data(m))
+            return
+        p_des, v_des, kp, kd, t_ff = ak.decode_command(self.lim, data)
+        pos = m.position
+        tau = kp * (p_des - pos) + kd * (v_des - m.v) + t_ff if m.enabled else 0.0
+        m.tau = min(max(tau, self.lim.t_min), self.lim.t_max)
+        m.log.append(("cmd", m.tau))
+        self._move(m)
+        k = m.commands
+        m.commands += 1
+        while m.held and m.held[0][0] <= k:  # late replies due now go first
+            self._send(m.held.pop(0)[1])
+        active = [f for f in self.faults if f.active(m.id, k)]
+        if any(f.kind == "lost" for f in active):
+            self.counts["lost"] += 1
+            return
+        if any(f.kind == "bus_error" for f in active):
+            self._send(None, error_frame=True)
+            return
+        late = [f for f in active if f.kind == "late"]
+        if late:
+            self.counts["late"] += 1
+            m.held.append((k + late[0].delay, self._reply_data(m, k)))
+            return
+        self._send(self._reply_data(m, k))
+
+    def process(self, timeout: float = 0.0) -> int:
+        """Handle every frame waiting on the bus (the first wait up to ``timeout``); frames handled."""
+        n = 0
+        while True:
+            msg = self.bus.recv(timeout)
+            if msg is None:
+                return n
+            timeout = 0.0
+            self.handle(msg)
+            n += 1
+
+    def serve(self, duration_s: float | None = None) -> dict:
+        """Answer frames until ``stop()`` or ``duration_s`` (blocking)."""
+        t_end = None if duration_s is None else time.monotonic() + duration_s
+        try:
+            while not self._stop.is_set() and (t_end is None or time.monotonic() < t_end):
+                self.process(0.05)
+        except Exception as e:  # reported through stats()
+            self.error = f"{type(e).__name__}: {e}"
+        return self.stats()
+
+    def start(self) -> "MotorSimulator":
+        self._thread = threading.Thread(target=self.serve, name="exotraj-motor-sim", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> dict:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(5)
+        return self.stats()
+
+    def stats(self) -> dict:
+        per = {}
+        for mid, m in self.motors.items():
+            cmds = [t for k, t in m.log if k == "cmd"]
+            per[str(mid)] = {"commands": m.commands, "enabled": m.enabled,
+                             "events": [k for k, _ in m.log if k != "cmd"],
+                             "max_abs_torque_nm": round(max((abs(t) for t in cmds), default=0.0), 6),
+                             "last_torque_nm": cmds[-1] if cmds else None,
+                             "temperature_c": round(m.temperature, 2)}
+        return {**self.counts, "motors": per, "error": self.error}
+
+
+def sim_on_bus(interface: str, channel: str, motor_ids, lim, **kw) -> MotorSimulator:
+    """A simulator on a newly opened bus (``exotraj motor-sim``)."""
+    bus = open_bus(interface, channel)
+    return MotorSimulator(bus, list(motor_ids), lim, **kw)

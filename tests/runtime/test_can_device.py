@@ -1,0 +1,246 @@
+"""The CAN device in the loop against the simulated motors on a python-can virtual bus.
+
+Virtual clock; the simulator answers in its own thread and the device waits (``reply_wait_s``)
+for outstanding replies, so the runs are deterministic: every fault comes from injection.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from rt_helpers import BigPD
+
+can = pytest.importorskip("can", reason="python-can not installed (pip install 'exotraj[can]')")
+
+from exotraj.data.channels import HIP_ANGLE, HIP_VELOCITY, imu_channels  # noqa: E402
+from exotraj.errors import ConfigError, ExotrajError  # noqa: E402
+from exotraj.runtime.config import RuntimeConfig  # noqa: E402
+from exotraj.runtime.devices import ak_codec as ak  # noqa: E402
+from exotraj.runtime.devices import open_device  # noqa: E402
+from exotraj.runtime.devices.can import CanDevice, CanDeviceConfig, MotorSide, parse_motors  # noqa: E402
+from exotraj.runtime.devices.imu_merge import ImuMerge  # noqa: E402
+from exotraj.runtime.devices.replay import ReplayDevice  # noqa: E402
+from exotraj.runtime.fakes import ExtrapolatingPredictor  # noqa: E402
+from exotraj.runtime.loop import RuntimeLoop  # noqa: E402
+from exotraj.runtime.motor_sim import MotorSimulator, SimFault  # noqa: E402
+from exotraj.timing import Timing  # noqa: E402
+
+LIM = ak.limits_for("ak80-9")
+HIPS = (HIP_ANGLE["l"], HIP_ANGLE["r"], HIP_VELOCITY["l"], HIP_VELOCITY["r"])
+FAULT_TICK = 600
+HALF_CODE_T = (LIM.t_max - LIM.t_min) / 4095 / 2
+
+
+def _traj(trial):
+    return trial.matrix(list(HIPS))
+
+
+class Rig:
+    """Host bus + simulator bus on one virtual channel, the simulator in a thread."""
+
+    def __init__(self, name, trial, faults=None, signs=(1.0, 1.0), **dev_kw):
+        self.host = can.Bus(interface="virtual", channel=name)
+        self.motor_bus = can.Bus(interface="virtual", channel=name)
+        self.sim = MotorSimulator(self.motor_bus, [1, 2], LIM, trajectory=_traj(trial), faults=faults,
+                                  signs=list(signs)).start()
+        kw = {"reply_wait_s": 0.5, **dev_kw}
+        self.dev = CanDevice(CanDeviceConfig(**kw), bus=self.host)
+
+    def cmds(self, mid):
+        return np.array([t for k, t in self.sim.motors[mid].log if k == "cmd"])
+
+    def events(self, mid):
+        return [k for k, _ in self.sim.motors[mid].log]
+
+    def close(self):
+        self.sim.stop()
+        self.host.shutdown()
+        self.motor_bus.shutdown()
+
+
+@pytest.fixture
+def rig(request, gait_trial):
+    made = []
+
+    def make(**kw):
+        r = Rig(f"can-{request.node.name}-{len(made)}", gait_trial, **kw)
+        made.append(r)
+        return r
+
+    yield make
+    for r in made:
+        r.close()
+
+
+def _loop(dev, duration_s=5.0, predictor=None, **cfg_kw):
+    timing = Timing()
+    pred = predictor or ExtrapolatingPredictor(timing, feature_names=HIPS, latency_s=0.004)
+    lp = RuntimeLoop(pred, BigPD(timing), dev, RuntimeConfig(timing=timing, duration_s=duration_s, **cfg_kw))
+    return lp.run(), lp
+
+
+def _torque(lp):
+    t = lp.recorder.table()
+    return t[:, [lp.recorder.col["torque_l"], lp.recorder.col["torque_r"]]]
+
+
+def _check_sent_torque(r, lp):
+    """Every command on the wire within the limit (plus half a code) and equal to the loop's output."""
+    lim = lp.cfg.safety.torque_limit_nm
+    tq = _torque(lp)
+    for mid, j in ((1, 0), (2, 1)):
+        c = r.cmds(mid)
+        assert len(c) == lp.ticks + 2  # open's zero command, one per tick, close's zero command
+        assert np.abs(c).max() <= lim + HALF_CODE_T + 1e-12
+        sign = r.dev.cfg.ordered()[j].sign  # motor torque = sign * hip torque
+        np.testing.assert_allclose(c[1:-1], sign * tq[:, j], atol=HALF_CODE_T + 1e-12)
+
+
+def test_nominal_run_maps_angles_and_closes(rig, gait_trial):
+    r = rig(signs=(1.0, -1.0), motors=(MotorSide("l", 1), MotorSide("r", 2, sign=-1.0, offset_rad=0.1)))
+    s, lp = _loop(r.dev)
+    assert s["safety_events"] == [] and s["ticks"] == 1000
+    assert s["max_abs_torque_nm"] > 5.0
+    c = s["can"]
+    assert c["replies"] == 2 * (1 + 1 + 1000 + 2)  # enter, open's command, one per tick, close's two frames
+    assert c["lost_replies"] == c["late_replies"] == c["bus_errors"] == 0 and c["error_codes"] == {}
+    assert c["read_ms"]["p50"] is not None and c["write_ms"]["p50"] is not None
+    assert c["closed_with"] == ["zero_torque", "exit_motor_mode"]
+    table = lp.recorder.table()
+    col = lp.recorder.col
+    traj = _traj(gait_trial)[:1000]
+    np.testing.assert_allclose(table[:, col[HIP_ANGLE["l"]]], traj[:, 0], atol=25 / 65535)
+    np.testing.assert_allclose(table[:, col[HIP_ANGLE["r"]]], traj[:, 1] + 0.1, atol=25 / 65535)
+    np.testing.assert_allclose(table[:, col[HIP_VELOCITY["r"]]], traj[:, 3], atol=100 / 4095)
+    _check_sent_torque(r, lp)
+    # the measured torque (the motors' reply) is the command of the tick before, quantised twice
+    np.testing.assert_allclose(table[1:, col["hip_flexion_torque_l_Nm"]], _torque(lp)[:-1, 0], atol=2 * HALF_CODE_T)
+    np.testing.assert_allclose(table[1:, col["hip_flexion_torque_r_Nm"]], _torque(lp)[:-1, 1], atol=2 * HALF_CODE_T)
+    for mid in (1, 2):
+        ev = r.events(mid)
+        assert ev[0] == "enter" and ev[-1] == "exit" and ev[-2] == "cmd"
+        assert abs(r.cmds(mid)[-1]) <= HALF_CODE_T  # zero torque (0 N m has no exact code) before exit
+
+
+FAULTS = [
+    (SimFault("lost", FAULT_TICK, count=1, motor_id=1), "can_reply_lost", 1),
+    (SimFault("late", FAULT_TICK, count=None, motor_id=2, delay=3), "can_reply_late", 2),
+    (SimFault("error", FAULT_TICK, count=None, motor_id=1, code=2), "can_motor_error", 0),
+    (SimFault("over_temperature", FAULT_TICK, count=None, motor_id=2, value=85.0), "can_over_temperature", 0),
+    (SimFault("bus_error", FAULT_TICK, count=1, motor_id=1), "can_bus_error", 0),
+]
+
+
+@pytest.mark.parametrize("fault,reason,delay", FAULTS, ids=[f[1] for f in FAULTS])
+def test_faults_fade_within_100ms_and_are_logged(rig, fault, reason, delay):
+    r = rig(faults=[fault], temperature_limit_c=70.0)
+    s, lp = _loop(r.dev)
+    ev = s["safety_events"]
+    assert ev and ev[0]["reason"].startswith(reason), ev
+    ft = ev[0]["tick"]
+    # reported at the tick that reads the faulty reply (or finds it missing past the tolerance)
+    assert FAULT_TICK <= ft <= FAULT_TICK + 1 + delay
+    tq = _torque(lp)
+    assert np.abs(tq[ft - 1]).max() > 0.5  # it was assisting
+    n = int(np.ceil(lp.cfg.safety.fade_s / lp.timing.dt - 1e-9))  # 100 ms
+    assert np.all(tq[ft + n:] == 0.0)
+    assert np.all(np.diff(np.abs(tq[ft - 1:ft + n + 1]), axis=0) <= 1e-12)
+    assert s["ticks"] == 1000  # kept reading and logging with zero torque
+    _check_sent_torque(r, lp)
+    c = s["can"]
+    key = {"can_reply_lost": "lost_replies", "can_reply_late": "missing_ticks", "can_bus_error": "bus_errors",
+           "can_over_temperature": "over_temperature"}.get(reason)
+    if key:
+        assert c[key] >= 1
+    else:
+        assert c["error_codes"] == {"2:over_current": 1002 - FAULT_TICK}  # commands 600..1001 (close's last)
+
+
+def test_late_reply_within_tolerance_is_counted_not_a_fault(rig):
+    r = rig(faults=[SimFault("late", FAULT_TICK, count=1, motor_id=1, delay=1)], reply_timeout_ticks=1)
+    s, lp = _loop(r.dev)
+    assert s["safety_events"] == []
+    assert s["can"]["late_replies"] == 1 and s["can"]["missing_ticks"] == 1 and s["can"]["lost_replies"] == 0
+    assert s["repeated_samples"] >= 1  # the loop held the last sample for that tick
+
+
+def test_zero_torque_and_exit_on_crash(rig):
+    r = rig()
+
+    class Crashing:
+        def __init__(self, dev):
+            self.dev, self.n = dev, 0
+            self.channel_names, self.sample_rate_hz = dev.channel_names, dev.sample_rate_hz
+
+        def __getattr__(self, name):
+            return getattr(self.dev, name)
+
+        def read(self):
+            self.n += 1
+            if self.n == 700:
+                raise RuntimeError("injected crash")
+            return self.dev.read()
+
+    crash = Crashing(r.dev)
+    with pytest.raises(RuntimeError, match="injected crash"):
+        _loop(crash)
+    assert r.dev.closed_with == ["zero_torque", "exit_motor_mode"]
+    for mid in (1, 2):
+        assert r.events(mid)[-1] == "exit" and abs(r.cmds(mid)[-1]) <= HALF_CODE_T
+        assert np.abs(r.cmds(mid)[-20:-1]).max() > 0.5  # it was assisting when it crashed
+
+
+def test_unwrap_across_the_position_limit(request):
+    name = f"can-{request.node.name}"
+    host, mb = can.Bus(interface="virtual", channel=name), can.Bus(interface="virtual", channel=name)
+    traj = np.zeros((200, 4))
+    traj[:, 0] = np.linspace(11.0, 15.0, 200)  # through +12.5: the code range wraps to -12.5
+    sim = MotorSimulator(mb, [1, 2], LIM, trajectory=traj).start()
+    dev = CanDevice(CanDeviceConfig(reply_wait_s=0.5), bus=host)
+    try:
+        dev.open()
+        got = []
+        for _ in range(150):
+            fr = dev.read()
+            got.append(fr.values[0])
+            dev.write(np.zeros(2))
+        np.testing.assert_allclose(got, traj[:150, 0], atol=25 / 65535)
+        assert dev.pop_fault() is None
+    finally:
+        dev.close()
+        sim.stop()
+        host.shutdown()
+        mb.shutdown()
+
+
+def test_imu_from_a_second_source_merged(rig, gait_trial):
+    r = rig()
+    imu = ReplayDevice([gait_trial], loop=True)
+    dev = ImuMerge(r.dev, imu, channels=imu_channels("pelvis"))
+    s, lp = _loop(dev, duration_s=3.0, predictor=ExtrapolatingPredictor(Timing(), latency_s=0.004))
+    assert s["safety_events"] == [] and s["predictions"] > 50
+    table = lp.recorder.table()
+    col = lp.recorder.col
+    want = gait_trial.matrix(imu_channels("pelvis"))[:600]
+    np.testing.assert_allclose(table[:, [col[c] for c in imu_channels("pelvis")]], want)
+    assert s["device"]["imu"]["samples"] == 600 and s["device"]["imu"]["stale_frames"] == 0
+
+
+def test_open_without_motors_and_bad_config(request):
+    bus = can.Bus(interface="virtual", channel=f"can-{request.node.name}")
+    dev = CanDevice(CanDeviceConfig(open_timeout_s=0.2), bus=bus)
+    with pytest.raises(ExotrajError, match="no reply to enter motor mode from motor 1 \\(left\\), motor 2"):
+        dev.open()
+    dev.close()
+    bus.shutdown()
+    with pytest.raises(ExotrajError, match="V3"):
+        CanDeviceConfig(firmware="v3")
+    with pytest.raises(ConfigError, match="left=ID,right=ID"):
+        parse_motors("left=1,right")
+    with pytest.raises(ConfigError, match="different ids"):
+        parse_motors("left=1,right=1")
+    assert [m.motor_id for m in parse_motors("right=5,left=4")] == [4, 5]
+    with pytest.raises(ExotrajError, match="can:INTERFACE:CHANNEL"):
+        open_device("can:virtual")
+    d = open_device("can:virtual:x", motors=parse_motors("left=3,right=4"), model="ak60-6")
+    assert d.lim.t_max == 15.0 and d.channel_names[:2] == (HIP_ANGLE["l"], HIP_ANGLE["r"])

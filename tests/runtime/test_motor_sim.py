@@ -1,0 +1,148 @@
+"""The simulated AK motor firmware, driven frame by frame on a python-can virtual bus."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+can = pytest.importorskip("can", reason="python-can not installed (pip install 'exotraj[can]')")
+
+from exotraj.errors import ConfigError  # noqa: E402
+from exotraj.runtime.devices import ak_codec as ak  # noqa: E402
+from exotraj.runtime.motor_sim import MotorSimulator, SimFault, parse_fault  # noqa: E402
+
+LIM = ak.limits_for("ak80-9")
+
+
+@pytest.fixture
+def buses(request):
+    ch = f"sim-{request.node.name}"
+    host, motor = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
+    yield host, motor
+    host.shutdown()
+    motor.shutdown()
+
+
+def _traj(n=400):
+    t = np.arange(n) * 0.005
+    a = np.c_[0.3 * np.sin(6 * t), -0.3 * np.sin(6 * t)]
+    return np.c_[a, np.gradient(a, 0.005, axis=0)]
+
+
+def _send(bus, mid, data):
+    bus.send(can.Message(arbitration_id=mid, data=data, is_extended_id=False))
+
+
+def _replies(bus):
+    out = []
+    while (m := bus.recv(0.0)) is not None:
+        out.append(m)
+    return out
+
+
+def test_enter_command_reply_quantised_and_follows_recording(buses):
+    host, bus = buses
+    traj = _traj()
+    sim = MotorSimulator(bus, [1, 2], LIM, trajectory=traj, signs=[1, -1])
+    for mid in (1, 2):
+        _send(host, mid, ak.ENTER_MOTOR_MODE)
+    sim.process()
+    assert len(_replies(host)) == 2
+    for k in range(5):
+        _send(host, 1, ak.encode_command(LIM, t=2.0))
+        _send(host, 2, ak.encode_command(LIM, t=-1.0))
+        sim.process()
+        rs = {r.motor_id: r for r in (ak.decode_reply(LIM, m.data) for m in _replies(host))}
+        assert set(rs) == {1, 2}
+        assert abs(rs[1].position - traj[k, 0]) <= 25 / 65535 / 2 + 1e-12
+        assert abs(rs[2].position + traj[k, 1]) <= 25 / 65535 / 2 + 1e-12  # sign -1
+        assert abs(rs[1].torque - 2.0) <= 36 / 4095 / 2 + 1e-12  # torque-only MIT law, quantised
+        assert abs(rs[2].torque + 1.0) <= 36 / 4095 / 2 + 1e-12
+
+
+def test_disabled_motor_applies_no_torque_and_zero_sets_origin(buses):
+    host, bus = buses
+    sim = MotorSimulator(bus, [1], LIM, trajectory=_traj())
+    _send(host, 1, ak.encode_command(LIM, t=5.0))  # before enter: replied, not applied
+    sim.process()
+    (m,) = _replies(host)
+    assert ak.decode_reply(LIM, m.data).torque == pytest.approx(0.0, abs=0.01)
+    _send(host, 1, ak.ENTER_MOTOR_MODE)
+    _send(host, 1, ak.SET_ZERO)
+    sim.process()
+    r = ak.decode_reply(LIM, _replies(host)[-1].data)
+    assert abs(r.position) <= 25 / 65535
+    assert [k for k, _ in sim.motors[1].log if k != "cmd"] == ["enter", "zero"]
+
+
+def test_position_wraps_into_the_code_range(buses):
+    host, bus = buses
+    traj = np.zeros((50, 4))
+    traj[:, 0] = np.linspace(12.0, 13.0, 50)
+    sim = MotorSimulator(bus, [1], LIM, trajectory=traj, sides=[0])
+    _send(host, 1, ak.ENTER_MOTOR_MODE)
+    sim.process()
+    _replies(host)
+    got = []
+    for _ in range(50):
+        _send(host, 1, ak.encode_command(LIM))
+        sim.process()
+        got.append(ak.decode_reply(LIM, _replies(host)[0].data).position)
+    got = np.array(got)
+    assert got.max() <= 12.5 and got.min() < -11.9  # 13.0 shows as -12.0
+    u = ak.Unwrapper(LIM.p_min, LIM.p_max)
+    np.testing.assert_allclose([u(p) for p in got], traj[:, 0], atol=25 / 65535)
+
+
+@pytest.mark.parametrize("kind", ["lost", "late", "error", "over_temperature", "bus_error"])
+def test_injected_faults(buses, kind):
+    host, bus = buses
+    sim = MotorSimulator(bus, [1], LIM, trajectory=_traj(),
+                         faults=[SimFault(kind, at=3, count=1, delay=2, code=5, value=95.0)])
+    _send(host, 1, ak.ENTER_MOTOR_MODE)
+    sim.process()
+    _replies(host)
+    per_cmd = []
+    for _ in range(8):
+        _send(host, 1, ak.encode_command(LIM))
+        sim.process()
+        per_cmd.append(_replies(host))
+    counts = [len(r) for r in per_cmd]
+    if kind == "lost":
+        assert counts == [1, 1, 1, 0, 1, 1, 1, 1]
+    elif kind == "late":
+        assert counts == [1, 1, 1, 0, 1, 2, 1, 1]  # held back 2 commands, then sent before the 6th reply
+    elif kind == "bus_error":
+        assert counts == [1] * 8 and per_cmd[3][0].is_error_frame
+    else:
+        assert counts == [1] * 8
+        rs = [ak.decode_reply(LIM, r[0].data) for r in per_cmd]
+        if kind == "error":
+            assert [r.error for r in rs] == [0, 0, 0, 5, 0, 0, 0, 0] and rs[3].error_name == "encoder_fault"
+        else:
+            assert rs[3].temperature_c == 95.0 and rs[2].temperature_c < 30.0
+
+
+def test_plant_mode_moves_with_torque(buses):
+    host, bus = buses
+    sim = MotorSimulator(bus, [1], LIM, mode="plant", trajectory=np.zeros((2, 4)))
+    _send(host, 1, ak.ENTER_MOTOR_MODE)
+    sim.process()
+    _replies(host)
+    for _ in range(20):
+        _send(host, 1, ak.encode_command(LIM, t=1.0))
+        sim.process()
+    r = ak.decode_reply(LIM, _replies(host)[-1].data)
+    assert r.velocity > 0.5 and r.position > 0.01  # a positive torque flexes the leg
+
+
+def test_parse_fault_and_bad_input():
+    f = parse_fault("error@400x10:motor=1:code=2")
+    assert (f.kind, f.at, f.count, f.motor_id, f.code) == ("error", 400, 10, 1, 2)
+    assert parse_fault("late@5:delay=3").delay == 3
+    with pytest.raises(ConfigError):
+        parse_fault("melt@5")
+    with pytest.raises(ConfigError):
+        parse_fault("lost@x")
+    with pytest.raises(ConfigError, match="trajectory"):
+        MotorSimulator(None, [1], LIM, trajectory=None)
