@@ -138,7 +138,7 @@ def import_file(path: Path, root: Path, imap: ImportMap, timing: Timing | None =
         t, x = t[rows], x[rows]
         if len(t) < 2:
             raise TrialTooShort(f"{where}: only {len(t)} row(s) with finite time and channel values")
-        check_time(t, where, lay.time.column)
+        check_time(t, where, lay.time.column, rows)
     else:
         ok = np.all(np.isfinite(x), axis=1)
         if not ok.any():

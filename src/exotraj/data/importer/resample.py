@@ -44,9 +44,9 @@ class TimeStats:
 
     rows: int
     span_s: float
-    rate_hz: float  # 1 / median step
-    mean_rate_hz: float  # steps / span
-    jitter_ms: float  # standard deviation of the steps
+    rate_hz: float  # 1 / median step (gaps excluded)
+    mean_rate_hz: float  # steps / their duration (gaps excluded)
+    jitter_ms: float  # standard deviation of the steps (gaps excluded)
     max_step_ms: float
     gaps: list[tuple[float, float]] = field(default_factory=list)  # (start s from first stamp, length s)
 
@@ -65,38 +65,46 @@ class Segment:
     source_index: np.ndarray  # per grid sample: the source row at or before it (zero-order hold)
 
 
-def check_time(t: np.ndarray, where: str, column: str) -> None:
-    """Time stamps must be finite, strictly increasing and span more than zero seconds."""
+def check_time(t: np.ndarray, where: str, column: str, rows: np.ndarray | None = None) -> None:
+    """Time stamps must be finite, strictly increasing and span more than zero seconds.
+
+    ``rows``: the data row (0-based, header not counted) of each stamp, for the messages.
+    """
     t = np.asarray(t, dtype=np.float64)
+    row = (lambda i: int(rows[i])) if rows is not None else (lambda i: int(i))
     if len(t) < 2:
         raise DataError(f"{where}: the sample rate cannot be determined from {len(t)} time stamp(s) in "
                         f"column {column!r}; at least 2 are needed")
     bad = np.flatnonzero(~np.isfinite(t))
     if len(bad):
-        raise DataError(f"{where}: column {column!r} has a non-finite time stamp {t[bad[0]]!r} at row {bad[0]}")
+        raise DataError(f"{where}: column {column!r} has a non-finite time stamp {float(t[bad[0]])!r} at data row "
+                        f"{row(bad[0])}")
     d = np.diff(t)
     back = np.flatnonzero(d < 0)
     if len(back):
         i = int(back[0])
-        raise DataError(f"{where}: time goes backwards in column {column!r} at row {i + 1} "
-                        f"({t[i]!r} -> {t[i + 1]!r} s; {len(back)} such step(s)); time stamps must increase")
+        raise DataError(f"{where}: time goes backwards in column {column!r} at data row {row(i + 1)} "
+                        f"({float(t[i])!r} -> {float(t[i + 1])!r} s; {len(back)} such step(s)); time stamps must "
+                        "increase")
     if t[-1] == t[0]:
         raise DataError(f"{where}: the sample rate cannot be determined: every time stamp in column "
-                        f"{column!r} is {t[0]!r}")
+                        f"{column!r} is {float(t[0])!r}")
     same = np.flatnonzero(d == 0)
     if len(same):
         i = int(same[0])
-        raise DataError(f"{where}: column {column!r} repeats the time stamp {t[i]!r} at rows {i} and {i + 1} "
-                        f"({len(same)} such pair(s)); time stamps must strictly increase")
+        raise DataError(f"{where}: column {column!r} repeats the time stamp {float(t[i])!r} at data rows {row(i)} "
+                        f"and {row(i + 1)} ({len(same)} such pair(s)); time stamps must strictly increase")
 
 
 def time_stats(t: np.ndarray, max_gap_s: float) -> TimeStats:
+    """Rates and jitter over the steps that are not gaps (a gap would swamp both)."""
     d = np.diff(t)
-    med = float(np.median(d))
-    gaps = [(float(t[i] - t[0]), float(d[i])) for i in np.flatnonzero(d > max_gap_s)]
-    span = float(t[-1] - t[0])
-    return TimeStats(rows=len(t), span_s=span, rate_hz=1.0 / med, mean_rate_hz=len(d) / span,
-                     jitter_ms=float(np.std(d) * 1e3), max_step_ms=float(d.max() * 1e3), gaps=gaps)
+    gap = d > max_gap_s
+    steps = d[~gap] if (~gap).any() else d
+    gaps = [(float(t[i] - t[0]), float(d[i])) for i in np.flatnonzero(gap)]
+    return TimeStats(rows=len(t), span_s=float(t[-1] - t[0]), rate_hz=1.0 / float(np.median(steps)),
+                     mean_rate_hz=len(steps) / float(steps.sum()), jitter_ms=float(np.std(steps) * 1e3),
+                     max_step_ms=float(d.max() * 1e3), gaps=gaps)
 
 
 def split_at_gaps(t: np.ndarray, max_gap_s: float) -> list[slice]:
