@@ -31,7 +31,14 @@ from exotraj.timing import Timing
 
 
 class TrialTooShort(DataError):
-    """A file or trial gives less than one model window (or the map's minimum) after resampling."""
+    """A file or trial gives less than one model window (or the map's minimum) after resampling.
+
+    ``report``: what was learnt about the file before (rows, sampling), when anything was.
+    """
+
+    def __init__(self, message: str, report: "FileReport | None" = None) -> None:
+        super().__init__(message)
+        self.report = report
 
 
 @dataclass
@@ -119,7 +126,8 @@ def import_file(path: Path, root: Path, imap: ImportMap, timing: Timing | None =
         raise TrialTooShort(f"{where}: only {len(table.frame)} data row(s)"
                             + (f" ({table.header_rows_dropped} repeated header row(s) dropped)"
                                if table.header_rows_dropped else "")
-                            + f"; a trial needs at least {need} samples ({window_s:g} s) at {rs.target_rate_hz:g} Hz")
+                            + f"; a trial needs at least {need} samples ({window_s:g} s) at {rs.target_rate_hz:g} Hz",
+                            report)
 
     # Source columns -> canonical channels (SI), in map order.
     names = [c.channel for c in lay.channels]
@@ -137,7 +145,7 @@ def import_file(path: Path, root: Path, imap: ImportMap, timing: Timing | None =
         rows = np.flatnonzero(ok)
         t, x = t[rows], x[rows]
         if len(t) < 2:
-            raise TrialTooShort(f"{where}: only {len(t)} row(s) with finite time and channel values")
+            raise TrialTooShort(f"{where}: only {len(t)} row(s) with finite time and channel values", report)
         check_time(t, where, lay.time.column, rows)
     else:
         ok = np.all(np.isfinite(x), axis=1)
@@ -152,7 +160,7 @@ def import_file(path: Path, root: Path, imap: ImportMap, timing: Timing | None =
     report.stats = stats
     if stats.span_s < rs.min_duration_s:
         raise TrialTooShort(f"{where}: {stats.span_s:.2f} s recorded, below the map's min_duration_s = "
-                            f"{rs.min_duration_s:g} s")
+                            f"{rs.min_duration_s:g} s", report)
 
     activity_rows = _activity(imap.meta.activity, fields, table, where, rows)
     subject = _field(imap.meta.subject, "subject", fields, table, where)
@@ -192,7 +200,7 @@ def import_file(path: Path, root: Path, imap: ImportMap, timing: Timing | None =
         parts = ", ".join(f"{s['duration_s']:.2f} s" for s in report.segments)
         raise TrialTooShort(f"{where}: {stats.span_s:.2f} s recorded; after resampling to {rs.target_rate_hz:g} Hz "
                             f"and splitting at gaps > {rs.max_gap_s:g} s the part(s) last {parts}, each shorter "
-                            f"than one window of {need} samples ({window_s:g} s, T_o + T_p)")
+                            f"than one window of {need} samples ({window_s:g} s, T_o + T_p)", report)
     report.trials = [t.key for t in trials]
     report.minutes = sum(t.duration_s for t in trials) / 60
     return trials, report
@@ -218,7 +226,10 @@ def import_folder(root: str | Path, imap: ImportMap, timing: Timing | None = Non
         try:
             got, rep = import_file(path, root, imap, timing)
         except TrialTooShort as e:
-            reports.append(FileReport(file=rel, status="skipped", reason=f"too short: {str(e).split(': ', 1)[-1]}"))
+            rep = e.report or FileReport(file=rel, status="skipped")
+            rep.status, rep.reason = "skipped", f"too short: {str(e).split(': ', 1)[-1]}"
+            rep.segments, rep.done = [], ""
+            reports.append(rep)
             continue
         for t in got:
             if t.key in keys:
