@@ -1,6 +1,6 @@
 import numpy as np
 
-from exotraj.data.channels import ACTIVITIES, FEATURE_PRESETS, HIP_ANGLE
+from exotraj.data.channels import DERIVED_CHANNELS, ACTIVITIES, FEATURE_PRESETS, HIP_ANGLE
 from exotraj.data.readers.synthetic import SyntheticConfig, generate
 
 
@@ -17,6 +17,6 @@ def test_has_both_feature_presets_and_activities():
     trials = generate()
     for preset in FEATURE_PRESETS.values():
         for name in preset:
-            assert name in trials[0].channels
+            assert name in trials[0].channels or name in DERIVED_CHANNELS
     seen = {ACTIVITIES[c] for t in trials for c in np.unique(t.activity)}
     assert {"stand", "level", "ramp_ascent", "stair_ascent", "stair_descent", "run"} <= seen

@@ -20,6 +20,7 @@ TINY = {
     "transformer": dict(d_model=16, n_heads=2, enc_layers=1, dec_layers=1, d_ff=32, patch=25),
     "lstm": dict(hidden=16, layers=1, patch=25, head_hidden=32),
     "tcn": dict(channels=16, levels=2, patch=25, head_hidden=32),
+    "linear": dict(lin_lags=20),
 }
 
 

@@ -18,7 +18,7 @@ def make(name, seed=0, P=None):
 
 
 def test_registry_names():
-    assert set(PREDICTORS) == {"fastfm", "fm", "lstm", "tcn", "transformer"}
+    assert set(PREDICTORS) == {"fastfm", "fm", "lstm", "tcn", "transformer", "linear"}
     assert PREDICTORS["fastfm"].is_flow and PREDICTORS["fm"].is_flow and not PREDICTORS["lstm"].is_flow
 
 

@@ -66,7 +66,9 @@ def add_data_args(p: argparse.ArgumentParser, train: bool = False, test: bool = 
 
 def add_budget_args(p: argparse.ArgumentParser):
     g = p.add_argument_group("training budget")
-    g.add_argument("--preset", default="cpu", choices=("cpu", "paper"))
+    g.add_argument("--preset", default="cpu", choices=("cpu", "paper", "paper-exact"),
+                   help="model sizes: cpu (default), paper, paper-exact (the paper's formulation: absolute "
+                        "outputs, v-prediction; flow models only)")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--max-steps", type=int, default=None)
     g.add_argument("--max-minutes", type=float, default=None)
@@ -77,6 +79,11 @@ def add_budget_args(p: argparse.ArgumentParser):
     g.add_argument("--val-every", type=int, default=None)
     g.add_argument("--patience", type=int, default=None)
     g.add_argument("--offset-aug", type=float, default=None, help="std (rad) of random angle offsets per window")
+    g.add_argument("--amplitude-aug", type=float, default=None,
+                   help="scale hip angles/velocities (inputs and labels) by a factor in [1-a, 1+a] per window")
+    g.add_argument("--time-warp-aug", type=float, default=None,
+                   help="slow windows down by a factor in [1-w, 1] (inputs and labels, per-second channels scaled)")
+    g.add_argument("--ema", type=float, default=None, help="weight EMA decay (0 = off)")
     g.add_argument("--obs-steps", type=int, default=None, help="T_o (default from Timing: 250)")
     g.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="model config override, e.g. --set t_in=encoder --set patch=5 (repeatable)")
@@ -91,6 +98,7 @@ def train_config(args, **base):
     for a, k in (("max_steps", "max_steps"), ("max_minutes", "max_minutes"), ("batch_size", "batch_size"),
                  ("lr", "lr"), ("weight_decay", "weight_decay"), ("warmup_steps", "warmup_steps"),
                  ("val_every", "val_every"), ("patience", "patience"), ("offset_aug", "offset_aug_rad"),
+                 ("amplitude_aug", "amplitude_aug"), ("time_warp_aug", "time_warp_aug"), ("ema", "ema"),
                  ("threads", "num_threads")):
         v = getattr(args, a, None)
         if v is not None:
@@ -168,7 +176,7 @@ def cmd_train(args) -> int:
 
     train_subj = _csv(args.train_subjects)
     test_subj = _csv(args.test_subjects)
-    P, prep = load_prepared(args.dataset, args.root, args.features, (train_subj + test_subj) or None)
+    P, prep = load_prepared(args.dataset, args.root, args.features, (train_subj + test_subj) if train_subj else None)
     if not train_subj:
         train_subj = [s for s in _subjects_of(P) if s not in test_subj]
     split = make_split(P, train_subj, test_subj or None, SplitConfig(seed=args.split_seed))
@@ -312,7 +320,7 @@ def run_compare(args, log=print) -> dict:
     fm_nfes = _ints(args.fm_nfe, "--fm-nfe")
     fast_nfes = _ints(args.fastfm_nfe, "--fastfm-nfe")
     train_subj, test_subj = _csv(args.train_subjects), _csv(args.test_subjects)
-    P, prep = load_prepared(args.dataset, args.root, args.features, (train_subj + test_subj) or None)
+    P, prep = load_prepared(args.dataset, args.root, args.features, (train_subj + test_subj) if train_subj else None)
     scfg = SplitConfig(seed=args.split_seed)
     if args.loso:
         splits = loso_splits(P, scfg)
@@ -486,7 +494,7 @@ def cmd_ablate_obs(args) -> int:
 
     steps = _ints(args.obs_steps_list, "--obs-steps")
     train_subj, test_subj = _csv(args.train_subjects), _csv(args.test_subjects)
-    P, prep = load_prepared(args.dataset, args.root, args.features, (train_subj + test_subj) or None)
+    P, prep = load_prepared(args.dataset, args.root, args.features, (train_subj + test_subj) if train_subj else None)
     train_subj = train_subj or [s for s in _subjects_of(P) if s not in test_subj]
     split = make_split(P, train_subj, test_subj or None, SplitConfig(seed=args.split_seed))
     res = []

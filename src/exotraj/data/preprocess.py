@@ -17,9 +17,62 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from scipy import signal
 
-from exotraj.data.channels import ACTIVITY_CODE, FEATURE_PRESETS, HIP_ANGLE, TARGET_CHANNELS
+from exotraj.data.channels import ACTIVITY_CODE, DERIVED_CHANNELS, FEATURE_PRESETS, HIP_ANGLE, TARGET_CHANNELS
 from exotraj.data.trial import Trial
-from exotraj.errors import ConfigError
+from exotraj.errors import ConfigError, DataError
+
+
+def parse_features(spec: str | tuple[str, ...] | list[str]) -> str | tuple[str, ...]:
+    """A preset name, or a comma-separated list / sequence of canonical channel names."""
+    if isinstance(spec, str):
+        if spec in FEATURE_PRESETS:
+            return spec
+        if "," not in spec and not spec.endswith(("_rad", "_rad_s", "_m_s2", "_Nm")):
+            raise ConfigError(
+                f"unknown feature preset {spec!r}; presets: {sorted(FEATURE_PRESETS)} "
+                "(or give a comma-separated list of channel names)"
+            )
+        spec = [c.strip() for c in spec.split(",") if c.strip()]
+    names = tuple(spec)
+    if not names:
+        raise ConfigError("features: the feature list is empty")
+    dup = sorted({c for c in names if names.count(c) > 1})
+    if dup:
+        raise ConfigError(f"features: channel(s) {dup} listed twice")
+    return names
+
+
+def check_features(trials: list[Trial], names: tuple[str, ...], where: str = "features") -> None:
+    """Refuse a feature list that a trial lacks, naming the channels and what the trial has."""
+    for tr in trials:
+        need = set(names) | set(HIP_ANGLE.values())
+        have = set(tr.channels) | {d for d, (_, src) in DERIVED_CHANNELS.items() if src in tr.channels}
+        missing = sorted(need - have)
+        if missing:
+            raise DataError(f"{tr.source or tr.key}: {where} need channel(s) {missing} that this dataset "
+                            f"lacks; it has {sorted(tr.channels)} (presets: " +
+                            ", ".join(f"{k}" for k in sorted(FEATURE_PRESETS)) + ")")
+
+
+def feature_matrix(trial: Trial, names: tuple[str, ...]) -> np.ndarray:
+    """(T, F) float64 of the named channels; derived channels are computed causally here
+    (the loop's :class:`~exotraj.runtime.observation.ObservationBuffer` computes them alike)."""
+    missing = [c for c in names if c not in trial.channels
+               and not (c in DERIVED_CHANNELS and DERIVED_CHANNELS[c][1] in trial.channels)]
+    if missing:
+        raise DataError(f"{trial.source or trial.key}: missing channel(s) {missing}; "
+                        f"available: {sorted(trial.channels)}")
+    cols = []
+    for c in names:
+        if c in DERIVED_CHANNELS and c not in trial.channels:
+            kind, src = DERIVED_CHANNELS[c]
+            q = trial.matrix([src])[:, 0]
+            d = np.zeros_like(q)
+            d[1:] = np.diff(q) * trial.sample_rate_hz  # kind == "backward_difference"
+            cols.append(d)
+        else:
+            cols.append(trial.matrix([c])[:, 0])
+    return np.stack(cols, axis=1)
 
 
 @dataclass(frozen=True)
@@ -35,15 +88,7 @@ class PreprocessConfig:
     input_order: int = 2
 
     def __post_init__(self) -> None:
-        if isinstance(self.features, str) and self.features not in FEATURE_PRESETS:
-            raise ConfigError(
-                f"unknown feature preset {self.features!r}; presets: {sorted(FEATURE_PRESETS)} "
-                "(or give a list of channel names)"
-            )
-        if not isinstance(self.features, str):
-            object.__setattr__(self, "features", tuple(self.features))
-            if not self.features:
-                raise ConfigError("features: the feature list is empty")
+        object.__setattr__(self, "features", parse_features(self.features))
         if self.calibration_s <= 0:
             raise ConfigError(f"calibration_s must be > 0 s, got {self.calibration_s}")
         if self.label_cutoff_hz <= 0:
@@ -123,7 +168,7 @@ def prepare_trial(trial: Trial, cfg: PreprocessConfig) -> PreparedTrial:
     """Inputs (causal) and labels (may be zero-phase) of one trial."""
     offsets = calibration_offsets(trial, cfg)
     names = cfg.feature_names
-    x = trial.matrix(names)
+    x = feature_matrix(trial, names)
     for j, name in enumerate(names):
         if name in offsets:
             x[:, j] -= offsets[name]
@@ -138,4 +183,5 @@ def prepare_trial(trial: Trial, cfg: PreprocessConfig) -> PreparedTrial:
 
 
 def prepare_all(trials: list[Trial], cfg: PreprocessConfig) -> list[PreparedTrial]:
+    check_features(trials, cfg.feature_names)
     return [prepare_trial(t, cfg) for t in trials]

@@ -95,6 +95,9 @@ def _check_subjects(prepared: list[PreparedTrial], names: list[str], role: str) 
 def make_split(prepared: list[PreparedTrial], train_subjects: list[str], test_subjects: list[str] | None = None,
                cfg: SplitConfig = SplitConfig(), name: str = "split") -> Split:
     """InDist blocks and a validation block from ``train_subjects``; CrossSub from ``test_subjects``."""
+    if not train_subjects:
+        raise ConfigError("the training subject list is empty: name --train-subjects, or leave it out to train "
+                          "on every subject that is not a test subject")
     _check_subjects(prepared, train_subjects, "training")
     test_subjects = list(test_subjects or [])
     _check_subjects(prepared, test_subjects, "test")

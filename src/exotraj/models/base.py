@@ -5,7 +5,9 @@ feature list, its typed config and its normalisation (as buffers, saved with the
 
 - ``forward(obs_norm, noise=None)``: normalised in, normalised out, ``[B, T_o, F] -> [B, T_p, 4]``;
   flow models integrate ``self.nfe`` Euler steps from ``x = noise`` (zeros if ``None``).
-  ONNX-exportable.
+  ONNX-exportable. It is ``from_residual(obs_norm, residual(obs_norm, noise))``: subclasses
+  implement ``residual``, the network's output in the head's space (:mod:`.head`; with
+  ``head="absolute"`` that space is the globally normalised trajectory itself).
 - ``predict(obs, nfe=None, noise="zero"|"sample", k=1, generator=None)``: physical units,
   numpy in and out, under ``torch.inference_mode``; ``[B, k, T_p, 4]`` when ``k > 1``.
 - ``loss(obs_norm, y_norm, generator=None) -> (loss, logs)``: the training objective (used by
@@ -20,6 +22,7 @@ from torch import Tensor, nn
 
 from exotraj.data.normalize import Normalizer
 from exotraj.errors import ConfigError, ExotrajError
+from exotraj.models.head import AnchoredHead, angle_pairs, consistency_penalty
 from exotraj.timing import Timing
 
 NOISE_MODES = ("zero", "sample")
@@ -44,6 +47,11 @@ class Predictor(nn.Module):
                 raise ConfigError(f"normalizer.{key} has {v.shape[0]} values, expected {n} "
                                   f"({'features' if n == F else 'targets'})")
             self.register_buffer(key, torch.from_numpy(v.copy()))
+        anchored = getattr(config, "head", "absolute") == "anchored"
+        self.anchor_head = AnchoredHead(self.feature_names, timing.obs_steps, timing.pred_steps,
+                                 config.lin_lags) if anchored else None
+        # the network also sees the hip angles relative to the last observation
+        self.rel_idx = [fi for fi, _ in angle_pairs(self.feature_names)] if getattr(config, "rel_inputs", False) else []
 
     # -- sizes -------------------------------------------------------------------------------
     @property
@@ -71,15 +79,50 @@ class Predictor(nn.Module):
     def denormalize_target(self, y_norm: Tensor) -> Tensor:
         return y_norm * self.targ_std + self.targ_mean
 
+    # -- the head and the network's input view ------------------------------------------------
+    @property
+    def n_net_inputs(self) -> int:
+        """Channels the network reads: the features, then the relative angles."""
+        return self.n_features + len(self.rel_idx)
+
+    def net_input(self, obs_norm: Tensor) -> Tensor:
+        if not self.rel_idx:
+            return obs_norm
+        a = obs_norm[:, :, self.rel_idx]
+        return torch.cat([obs_norm, a - a[:, -1:, :]], dim=2)
+
+    def to_residual(self, obs_norm: Tensor, y_norm: Tensor) -> Tensor:
+        """Normalised target -> the network's output space."""
+        if self.anchor_head is None:
+            return y_norm
+        return self.anchor_head.decompose(obs_norm, self.denormalize_target(y_norm), self.feat_mean, self.feat_std)
+
+    def from_residual(self, obs_norm: Tensor, r: Tensor) -> Tensor:
+        """The network's output -> normalised target (identity for the absolute head)."""
+        if self.anchor_head is None:
+            return r
+        return self.normalize_target(self.anchor_head.compose(obs_norm, r, self.feat_mean, self.feat_std))
+
+    def consistency(self, obs_norm: Tensor, r: Tensor) -> Tensor:
+        """Mean angle-velocity mismatch of the trajectories that ``r`` stands for (scalar)."""
+        y = self.denormalize_target(self.from_residual(obs_norm, r))
+        return consistency_penalty(y, self.timing.dt, self.targ_std[2:]).mean()
+
     # -- interface ---------------------------------------------------------------------------
-    def forward(self, obs_norm: Tensor, noise: Tensor | None = None) -> Tensor:  # pragma: no cover
+    def residual(self, obs_norm: Tensor, noise: Tensor | None = None) -> Tensor:  # pragma: no cover
         raise NotImplementedError
 
+    def forward(self, obs_norm: Tensor, noise: Tensor | None = None) -> Tensor:
+        return self.from_residual(obs_norm, self.residual(obs_norm, noise))
+
     def loss(self, obs_norm: Tensor, y_norm: Tensor, generator: torch.Generator | None = None):
-        """Regression default: mean squared error in normalised label space."""
-        pred = self(obs_norm)
-        loss = (pred - y_norm).pow(2).mean()
-        return loss, {"mse": loss.detach()}
+        """Regression: mean squared error in the head's space (per-step normalised when anchored),
+        plus the angle-velocity consistency term."""
+        r = self.residual(obs_norm)
+        mse = (r - self.to_residual(obs_norm, y_norm)).pow(2).mean()
+        w = float(getattr(self.config, "consistency", 0.0))
+        cons = self.consistency(obs_norm, r) if w > 0 else torch.zeros((), device=r.device)
+        return mse + w * cons, {"mse": mse.detach(), "consistency": cons.detach()}
 
     def _check_obs(self, obs) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float32)
@@ -116,7 +159,7 @@ class Predictor(nn.Module):
                 z = None
                 if self.is_flow and noise == "sample":
                     z = torch.randn((x.shape[0], self.pred_steps, 4), generator=generator,
-                                    device="cpu").to(dev)
+                                    device="cpu").to(dev) * float(getattr(self.config, "temperature", 1.0))
                 y = self.denormalize_target(self(x, z)).cpu().numpy()
         finally:
             self.nfe = old_nfe

@@ -34,8 +34,64 @@ class _Cfg:
         return cls(**d)
 
 
+HEADS = ("anchored", "absolute")
+
+
 @dataclass(frozen=True)
-class FlowConfig(_Cfg):
+class HeadConfig(_Cfg):
+    """Output head and input view shared by every learned predictor (see :mod:`.head`).
+
+    ``head``: ``"anchored"`` (default: the network predicts the remainder of a ridge
+    regression on the recent inputs, anchored at the last observed hip angle and normalised per
+    horizon step) or ``"absolute"`` (the paper's globally normalised absolute trajectory).
+    ``lin_lags``: observation steps the linear part reads (the newest ones).
+    ``rel_inputs``: also give the network the hip angles relative to the last observation.
+    ``consistency``: weight of the angle-velocity consistency term in the training loss.
+    """
+
+    head: str = "anchored"
+    lin_lags: int = 40
+    rel_inputs: bool = True
+    consistency: float = 0.1
+
+    def _check_head(self):
+        if self.head not in HEADS:
+            raise ConfigError(f"{type(self).__name__}.head must be one of {HEADS}, got {self.head!r}")
+        _pos_int(self, "lin_lags")
+        if not float(self.consistency) >= 0:
+            raise ConfigError(f"{type(self).__name__}.consistency must be >= 0, got {self.consistency!r}")
+
+    def __post_init__(self):
+        self._check_head()
+
+
+#: head options of a checkpoint written before the anchored head existed
+LEGACY_HEAD = dict(head="absolute", rel_inputs=False, consistency=0.0)
+
+
+@dataclass(frozen=True)
+class LinearConfig(HeadConfig):
+    """Closed-form ridge regression (the anchored head's linear part with no network).
+
+    ``lambdas``: ridge strengths tried (relative to the number of windows); the one with the
+    lowest validation error is kept. ``fit_windows``: at most this many training windows.
+    """
+
+    lambdas: tuple[float, ...] = (1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1, 1.0)
+    fit_windows: int = 200_000
+
+    def __post_init__(self):
+        object.__setattr__(self, "lambdas", tuple(float(v) for v in self.lambdas))
+        if self.head != "anchored":
+            raise ConfigError("linear is the anchored head's linear part: head must be 'anchored'")
+        if not self.lambdas or any(not v > 0 for v in self.lambdas):
+            raise ConfigError(f"LinearConfig.lambdas must be positive numbers, got {self.lambdas!r}")
+        _pos_int(self, "fit_windows")
+        self._check_head()
+
+
+@dataclass(frozen=True)
+class FlowConfig(HeadConfig):
     """The paper's encoder-decoder flow network (SPEC section 2) and its flow options.
 
     ``t_in``: ``"encoder"`` (paper Eq. 10: t added to the observation tokens, the encoder is
@@ -46,6 +102,13 @@ class FlowConfig(_Cfg):
     ``alpha``: weight of the one-step term (0 = plain flow matching).
     ``nfe``: default number of Euler steps at inference.
     ``t_loc``, ``t_scale``: logit-normal t sampling, sigmoid(N(t_loc, t_scale^2)).
+    ``pred``: what the network outputs: ``"x"`` (the clean trajectory; the field is derived,
+    ``v = (x_hat - x_t) / (1 - t)``, so the one-step jump at t = 0 is ``x_hat`` itself and no
+    noise has to be cancelled) or ``"v"`` (the paper's velocity field).
+    ``traj_gate``: scale the decoder's trajectory embedding by a learned gate (initialised
+    small), so the step position embedding is not drowned by the noise embedding.
+    ``recent``: the newest ``recent`` observation steps also enter as per-step tokens.
+    ``temperature``: noise scale of sampled predictions (calibrated on the validation block).
     """
 
     d_model: int = 64
@@ -61,9 +124,20 @@ class FlowConfig(_Cfg):
     t_loc: float = 0.0
     t_scale: float = 1.0
     traj_patch: int = 1
+    pred: str = "x"
+    traj_gate: bool = True
+    recent: int = 10
+    temperature: float = 1.0
 
     def __post_init__(self):
+        self._check_head()
         _pos_int(self, "d_model", "n_heads", "enc_layers", "dec_layers", "d_ff", "patch", "nfe", "traj_patch")
+        if self.pred not in ("x", "v"):
+            raise ConfigError(f"FlowConfig.pred must be 'x' or 'v', got {self.pred!r}")
+        if not isinstance(self.recent, int) or self.recent < 0:
+            raise ConfigError(f"FlowConfig.recent must be an integer >= 0, got {self.recent!r}")
+        if not float(self.temperature) > 0:
+            raise ConfigError(f"FlowConfig.temperature must be > 0, got {self.temperature!r}")
         _unit(self, "dropout")
         if self.d_model % self.n_heads:
             raise ConfigError(f"FlowConfig.d_model ({self.d_model}) must be divisible by n_heads ({self.n_heads})")
@@ -76,8 +150,9 @@ class FlowConfig(_Cfg):
 
 
 @dataclass(frozen=True)
-class TransformerConfig(_Cfg):
-    """Transformer regressor: the same encoder, and a decoder over T_p learned query tokens."""
+class TransformerConfig(HeadConfig):
+    """Transformer regressor: the same encoder, and a decoder over T_p learned query tokens.
+    ``recent``: the newest ``recent`` observation steps also enter as per-step tokens."""
 
     d_model: int = 64
     n_heads: int = 4
@@ -86,16 +161,20 @@ class TransformerConfig(_Cfg):
     d_ff: int = 128
     dropout: float = 0.0
     patch: int = 10
+    recent: int = 10
 
     def __post_init__(self):
+        self._check_head()
         _pos_int(self, "d_model", "n_heads", "enc_layers", "dec_layers", "d_ff", "patch")
+        if not isinstance(self.recent, int) or self.recent < 0:
+            raise ConfigError(f"TransformerConfig.recent must be an integer >= 0, got {self.recent!r}")
         _unit(self, "dropout")
         if self.d_model % self.n_heads:
             raise ConfigError(f"TransformerConfig.d_model ({self.d_model}) must be divisible by n_heads ({self.n_heads})")
 
 
 @dataclass(frozen=True)
-class LSTMConfig(_Cfg):
+class LSTMConfig(HeadConfig):
     """LSTM regressor: patch embedding, stacked LSTM, last state -> MLP -> T_p x 4."""
 
     hidden: int = 128
@@ -105,12 +184,13 @@ class LSTMConfig(_Cfg):
     head_hidden: int = 256
 
     def __post_init__(self):
+        self._check_head()
         _pos_int(self, "hidden", "layers", "patch", "head_hidden")
         _unit(self, "dropout")
 
 
 @dataclass(frozen=True)
-class TCNConfig(_Cfg):
+class TCNConfig(HeadConfig):
     """TCN regressor: causal dilated residual conv blocks (dilations 1, 2, 4, ...) over patches."""
 
     channels: int = 64
@@ -121,6 +201,7 @@ class TCNConfig(_Cfg):
     head_hidden: int = 256
 
     def __post_init__(self):
+        self._check_head()
         _pos_int(self, "channels", "levels", "kernel", "patch", "head_hidden")
         _unit(self, "dropout")
         if self.kernel < 2:

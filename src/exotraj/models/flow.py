@@ -90,3 +90,24 @@ def fastfm_loss(v_pair: Callable[[Tensor, Tensor, Tensor, Tensor], tuple[Tensor,
     else:
         os_ = torch.zeros((), dtype=x.dtype, device=x.device)
     return fm + alpha * os_, fm, os_
+
+
+def fastfm_loss_x(x_pair: Callable[[Tensor, Tensor, Tensor, Tensor], tuple[Tensor, Tensor | None]],
+                  x: Tensor, y: Tensor, t: Tensor, alpha: float) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
+    """The fast-FM loss with an x-predicting network (``x_hat(x_t, t | c)`` estimates ``y``).
+
+    The field is ``v = (x_hat - x_t) / (1 - t)``, so ``||v - (y - x)||^2 = ||x_hat - y||^2 /
+    (1 - t)^2``; we drop the ``1 / (1 - t)^2`` weight (it explodes near ``t = 1``) and regress
+    ``x_hat`` on ``y`` at every ``t``: ``L = E_t ||x_hat(x_t, t) - y||^2 + alpha ||x_hat(x, 0) - y||^2``,
+    where the one-step jump ``x + v(x, 0)`` is ``x_hat(x, 0)`` exactly.
+    Returns ``(loss, fm_term, onestep_term, one_step_prediction or None)``.
+    """
+    xt = interpolate(x, y, t)
+    t0 = torch.full_like(t, JUMP_T)
+    o_t, o_0 = x_pair(xt, t, x, t0 if alpha > 0 else None)
+    fm = sq_norm(o_t - y).mean()
+    if alpha > 0:
+        os_ = sq_norm(y - o_0).mean()
+    else:
+        os_ = torch.zeros((), dtype=x.dtype, device=x.device)
+    return fm + alpha * os_, fm, os_, o_0

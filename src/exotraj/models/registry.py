@@ -18,8 +18,9 @@ import exotraj
 from exotraj.data.normalize import Normalizer
 from exotraj.errors import ConfigError, ExotrajError
 from exotraj.models.base import Predictor
-from exotraj.models.configs import FlowConfig, LSTMConfig, TCNConfig, TransformerConfig
+from exotraj.models.configs import LEGACY_HEAD, FlowConfig, LinearConfig, LSTMConfig, TCNConfig, TransformerConfig
 from exotraj.models.nets.fm_transformer import FastFMPredictor, FMPredictor
+from exotraj.models.nets.linear import LinearPredictor
 from exotraj.models.nets.lstm import LSTMPredictor
 from exotraj.models.nets.tcn import TCNPredictor
 from exotraj.models.nets.transformer import TransformerPredictor
@@ -31,15 +32,19 @@ PREDICTORS: dict[str, type] = {
     "lstm": LSTMPredictor,
     "tcn": TCNPredictor,
     "transformer": TransformerPredictor,
+    "linear": LinearPredictor,
 }
 CONFIGS: dict[str, type] = {"fastfm": FlowConfig, "fm": FlowConfig, "lstm": LSTMConfig, "tcn": TCNConfig,
-                            "transformer": TransformerConfig}
+                            "transformer": TransformerConfig, "linear": LinearConfig}
 
-_PAPER_NET = dict(d_model=256, n_heads=4, enc_layers=4, dec_layers=4, d_ff=768, dropout=0.1, patch=1)
+_PAPER_NET = dict(d_model=256, n_heads=4, enc_layers=4, dec_layers=4, d_ff=768, dropout=0.1, patch=1, recent=0)
 _CPU_NET = dict(d_model=64, n_heads=4, enc_layers=2, dec_layers=2, d_ff=128, dropout=0.0, patch=10)
 PRESETS: dict[str, dict[str, dict]] = {
     "fastfm": {"cpu": dict(_CPU_NET, t_in="decoder", alpha=1.0, nfe=1),
-               "paper": dict(_PAPER_NET, t_in="encoder", alpha=1.0, nfe=1)},
+               "paper": dict(_PAPER_NET, t_in="encoder", alpha=1.0, nfe=1),
+               # the paper's formulation exactly: absolute outputs, v-prediction, no gate
+               "paper-exact": dict(_PAPER_NET, t_in="encoder", alpha=1.0, nfe=1, pred="v", traj_gate=False,
+                                   **LEGACY_HEAD)},
     "fm": {"cpu": dict(_CPU_NET, t_in="decoder", alpha=0.0, nfe=10),
            "paper": dict(_PAPER_NET, t_in="encoder", alpha=0.0, nfe=10)},
     "transformer": {"cpu": dict(_CPU_NET), "paper": dict(_PAPER_NET)},
@@ -47,8 +52,9 @@ PRESETS: dict[str, dict[str, dict]] = {
              "paper": dict(hidden=256, layers=2, patch=1, head_hidden=512, dropout=0.1)},
     "tcn": {"cpu": dict(channels=64, levels=5, kernel=3, patch=5, head_hidden=256),
             "paper": dict(channels=128, levels=8, kernel=3, patch=1, head_hidden=512, dropout=0.1)},
+    "linear": {"cpu": {}, "paper": {}},
 }
-PRESET_NAMES = ("cpu", "paper")
+PRESET_NAMES = ("cpu", "paper", "paper-exact")
 FORMAT = "exotraj-predictor"
 FORMAT_VERSION = 1
 
@@ -62,7 +68,10 @@ def make_config(name: str, preset: str = "cpu", **overrides):
         raise ConfigError(f"unknown predictor {name!r}; known: {', '.join(PREDICTORS)}")
     if preset not in PRESET_NAMES:
         raise ConfigError(f"unknown preset {preset!r}; presets: {', '.join(PRESET_NAMES)}")
-    d = dict(PRESETS[name][preset])
+    presets = PRESETS[name]
+    if preset not in presets:
+        raise ConfigError(f"predictor {name!r} has no preset {preset!r}; it has: {', '.join(presets)}")
+    d = dict(presets[preset])
     d.update(overrides)
     return CONFIGS[name].from_dict(d)
 
@@ -146,7 +155,12 @@ def predictor_from_payload(payload: dict, where: str = "model") -> Predictor:
         name = payload["name"]
         if name not in PREDICTORS:
             raise ExotrajError(f"{where}: unknown predictor {name!r} (known: {', '.join(PREDICTORS)})")
-        cfg = CONFIGS[name].from_dict(payload["config"])
+        conf = dict(payload["config"])
+        if "head" not in conf and name != "linear":
+            # written before the anchored head existed: absolute outputs, no extra inputs
+            conf.update(LEGACY_HEAD, **({"pred": "v", "traj_gate": False, "recent": 0} if name in ("fastfm", "fm")
+                                        else {"recent": 0} if name == "transformer" else {}))
+        cfg = CONFIGS[name].from_dict(conf)
         model = PREDICTORS[name](cfg, Timing.from_dict(payload["timing"]), tuple(payload["feature_names"]),
                                  Normalizer.from_dict(payload["normalizer"]))
         model.load_state_dict(payload["state_dict"])

@@ -47,6 +47,9 @@ class TrainConfig:
     patience: int = 8
     seed: int = 0
     offset_aug_rad: float = 0.0
+    amplitude_aug: float = 0.0
+    time_warp_aug: float = 0.0
+    ema: float = 0.999
     num_threads: int | None = None
     log_every: int = 10
 
@@ -63,6 +66,11 @@ class TrainConfig:
             raise ConfigError(f"train.lr must be > 0, got {self.lr}")
         if self.weight_decay < 0 or not 0 <= self.min_lr_ratio <= 1 or self.offset_aug_rad < 0:
             raise ConfigError("train.weight_decay and offset_aug_rad must be >= 0, min_lr_ratio in [0, 1]")
+        if not 0 <= self.amplitude_aug < 1 or not 0 <= self.time_warp_aug < 1:
+            raise ConfigError(f"train.amplitude_aug and time_warp_aug must be in [0, 1), got "
+                              f"{self.amplitude_aug}, {self.time_warp_aug}")
+        if not 0 <= self.ema < 1:
+            raise ConfigError(f"train.ema (weight EMA decay) must be in [0, 1), got {self.ema}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -142,6 +150,53 @@ def augment_offsets(obs: np.ndarray, tgt: np.ndarray, pairs, std: float, rng: np
         tgt[:, :, ti] += d[:, ti:ti + 1]
 
 
+def hip_channel_index(model: Predictor) -> tuple[list[int], list[int]]:
+    """Feature columns of hip angles and of hip velocities (any kind), for the augmentations."""
+    ang = [j for j, c in enumerate(model.feature_names) if c.startswith("hip_flexion_angle_")]
+    vel = [j for j, c in enumerate(model.feature_names) if c.startswith("hip_flexion_velocity_")]
+    return ang, vel
+
+
+def augment_amplitude(obs: np.ndarray, tgt: np.ndarray, cols: tuple[list[int], list[int]], spread: float,
+                      rng: np.random.Generator) -> None:
+    """Scale each window's hip angles and velocities, inputs and labels alike, by one factor in
+    ``[1 - spread, 1 + spread]`` (in place): wearers move with other amplitudes."""
+    if spread <= 0:
+        return
+    g = rng.uniform(1 - spread, 1 + spread, size=(obs.shape[0], 1, 1)).astype(np.float32)
+    j = cols[0] + cols[1]
+    obs[:, :, j] *= g
+    tgt *= g
+
+
+def augment_time_warp(obs: np.ndarray, tgt: np.ndarray, feature_names: tuple[str, ...], spread: float,
+                      rng: np.random.Generator) -> None:
+    """Slow each window down by a factor ``s`` in ``[1 - spread, 1]`` about the present (in
+    place): the joined window ``[obs; tgt]`` is resampled linearly at ``T_o - 1 + (i - T_o + 1) s``,
+    which stays inside the window, and every per-second channel (velocities, gyros) is scaled by
+    ``s`` so inputs and labels stay consistent (accelerations, mostly gravity here, are kept)."""
+    if spread <= 0:
+        return
+    B, T_o, F = obs.shape
+    s = rng.uniform(1 - spread, 1, size=(B, 1)).astype(np.float64)
+    n = T_o + tgt.shape[1]
+    pos = (T_o - 1) + (np.arange(n)[None, :] - (T_o - 1)) * s
+    lo = np.clip(np.floor(pos).astype(np.int64), 0, n - 2)
+    fr = (pos - lo).astype(np.float32)[:, :, None]
+    bi = np.arange(B)[:, None]
+    per_s = np.array([c.endswith("_rad_s") for c in feature_names])
+    o = obs.copy()
+    full_o = np.concatenate([o, np.repeat(o[:, -1:, :], tgt.shape[1], axis=1)], axis=1)
+    full_t = np.concatenate([np.repeat(tgt[:, :1, :], T_o, axis=1), tgt], axis=1)
+    wo = full_o[bi, lo] * (1 - fr) + full_o[bi, lo + 1] * fr
+    wt = full_t[bi, lo] * (1 - fr) + full_t[bi, lo + 1] * fr
+    sf = s.astype(np.float32)[:, :, None]
+    obs[:] = wo[:, :T_o]
+    obs[:, :, per_s] *= sf
+    tgt[:] = wt[:, T_o:]
+    tgt[:, :, 2:] *= sf
+
+
 def val_rows(ws: WindowSet, n: int) -> np.ndarray:
     if len(ws) == 0:
         return np.empty(0, dtype=np.int64)
@@ -175,6 +230,23 @@ def _dist_info():
     return False, 0, 1
 
 
+def _closed_form_done(model, val_ws, cfg, out_dir, extra, head_info, log) -> dict:
+    """A closed-form predictor (``linear``) is fitted already: score it on validation, save."""
+    device = torch.device("cpu")
+    vrows = val_rows(val_ws, cfg.val_windows) if val_ws is not None else np.empty(0, dtype=np.int64)
+    v = validation_loss(model, val_ws, vrows, device) if len(vrows) else float("nan")
+    if out_dir is not None:
+        save_predictor(model, out_dir, dict(extra, train_config=cfg.to_dict(), best_step=0, best_val=v))
+    summary = {"model": model.name, "steps": 0, "stopped": "closed_form", "best_val": v, "best_step": 0,
+               "val_metric": "validation MSE (normalised)", "linear_fit": head_info, "train_minutes": 0.0,
+               "windows_per_s": float("nan"), "world_size": 1, "device": "cpu",
+               "n_parameters": model.n_parameters(), "history": []}
+    if out_dir is not None:
+        (Path(out_dir) / "train_log.json").write_text(json.dumps(summary, indent=1))
+    model.eval()
+    return summary
+
+
 def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | None, cfg: TrainConfig,
                     out_dir: str | Path | None = None, extra: dict | None = None, resume: bool = False,
                     progress: bool = True, log=None) -> dict:
@@ -183,11 +255,22 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
     if len(train_ws) == 0:
         raise ExotrajError("no training windows: the training segments are shorter than T_o + T_p")
     torch.set_num_threads(cfg.num_threads or os.cpu_count() or 1)
+    log = log or (lambda s: print(s, file=sys.stderr))
+    extra = dict(extra or {})
+    head_info = None
+    if model.anchor_head is not None and not resume and float(model.anchor_head.lam) == 0.0:
+        from exotraj.models.head import fit_head
+
+        c = model.config
+        head_info = fit_head(model, train_ws, val_ws, **({"lambdas": c.lambdas, "max_windows": c.fit_windows}
+                                                       if hasattr(c, "lambdas") else {}), log=log)
+        extra["linear_fit"] = head_info
+    if getattr(model, "closed_form", False):
+        return _closed_form_done(model, val_ws, cfg, out_dir, extra, head_info, log)
     distributed, rank, world = _dist_info()
     device = pick_device()
     if device.type == "cuda":
         torch.cuda.set_device(device)
-    log = log or (lambda s: print(s, file=sys.stderr))
     model.to(device)
     model.train()
     lossmod = _LossModule(model)
@@ -204,8 +287,11 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
     gen.manual_seed(cfg.seed * 1000 + rank)
     pairs = angle_feature_index(model)
     vrows = val_rows(val_ws, cfg.val_windows) if val_ws is not None else np.empty(0, dtype=np.int64)
-    extra = dict(extra or {})
+    hip_cols = hip_channel_index(model)
     extra["train_config"] = cfg.to_dict()
+    # weight EMA: validation, the best checkpoint and the final model use the averaged weights
+    params = [p for p in model.parameters() if p.requires_grad]
+    ema = [p.detach().clone() for p in params] if cfg.ema > 0 else None
 
     step, best_val, best_step, bad, elapsed = 0, float("inf"), -1, 0, 0.0
     history: list[dict] = []
@@ -220,6 +306,9 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
             raise ExotrajError(f"{out}/model.pt holds no training state to resume from")
         best_state = {k: v.clone() for k, v in payload["state_dict"].items()}
         model.load_state_dict(ts["model_state"])
+        if ema is not None and ts.get("ema") is not None:
+            for e, v in zip(ema, ts["ema"]):
+                e.copy_(v)
         opt.load_state_dict(ts["optimizer"])
         sched.load_state_dict(ts["scheduler"])
         step, best_val, best_step, bad, elapsed = ts["step"], ts["best_val"], ts["best_step"], ts["bad"], ts["elapsed_s"]
@@ -232,16 +321,26 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
                 "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "step": step,
                 "best_val": best_val, "best_step": best_step, "bad": bad, "elapsed_s": elapsed,
                 "history": history, "np_rng": rng.bit_generator.state, "torch_rng": gen.get_state(),
-                "done": done}
+                "ema": [e.detach().cpu().clone() for e in ema] if ema is not None else None, "done": done}
+
+    def swap_ema() -> None:
+        """Exchange the live weights and the EMA weights (twice = no-op)."""
+        if ema is None:
+            return
+        with torch.no_grad():
+            for p, e in zip(params, ema):
+                tmp = p.detach().clone()
+                p.copy_(e)
+                e.copy_(tmp)
 
     def checkpoint(done: bool) -> None:
         if out is None or rank != 0:
             return
         live = {k: v.detach().clone() for k, v in model.state_dict().items()}
+        ts = train_state(done)  # the live weights: taken before the best ones are swapped in
         if best_state is not None:
             model.load_state_dict(best_state)
-        save_predictor(model, out, dict(extra, train_state=train_state(done), best_step=best_step,
-                                         best_val=best_val))
+        save_predictor(model, out, dict(extra, train_state=ts, best_step=best_step, best_val=best_val))
         model.load_state_dict(live)
 
     bar = None
@@ -257,6 +356,8 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
         rows = shard[rng.integers(0, len(shard), size=cfg.batch_size)]
         obs, tgt = train_ws.gather(rows)
         augment_offsets(obs, tgt, pairs, cfg.offset_aug_rad, rng)
+        augment_amplitude(obs, tgt, hip_cols, cfg.amplitude_aug, rng)
+        augment_time_warp(obs, tgt, model.feature_names, cfg.time_warp_aug, rng)
         o = model.normalize_obs(torch.from_numpy(obs).to(device))
         y = model.normalize_target(torch.from_numpy(tgt).to(device))
         loss, logs = lossmod(o, y, gen)
@@ -267,6 +368,10 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
         opt.step()
         sched.step()
         step += 1
+        if ema is not None:
+            d = min(cfg.ema, (1 + step) / (10 + step))
+            with torch.no_grad():
+                torch._foreach_lerp_(ema, [p.detach() for p in params], 1 - d)
         n_windows += cfg.batch_size
         lv = float(loss.detach())
         if not math.isfinite(lv):
@@ -281,7 +386,15 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
             if step % cfg.log_every == 0:
                 bar.set_postfix(loss=f"{run_loss / run_n:.4f}", best_val=f"{best_val:.4f}", lr=f"{sched.get_last_lr()[0]:.1e}")
         over_time = cfg.max_minutes is not None and elapsed >= cfg.max_minutes * 60
+        if distributed and cfg.max_minutes is not None:
+            # every rank must take the same decision, or the next all-reduce hangs
+            import torch.distributed as dist
+
+            flag = torch.tensor([1.0 if over_time else 0.0], device=device)
+            dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+            over_time = bool(flag.item() > 0)
         if step % cfg.val_every == 0 or step == cfg.max_steps or over_time:
+            swap_ema()
             v = validation_loss(model, val_ws, vrows, device) if len(vrows) else run_loss / max(run_n, 1)
             history.append({"step": step, "train_loss": run_loss / max(run_n, 1), "val_loss": v,
                             "lr": sched.get_last_lr()[0], "elapsed_s": round(elapsed, 2)})
@@ -291,6 +404,7 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
                 best_state = {k: t.detach().clone() for k, t in model.state_dict().items()}
             else:
                 bad += 1
+            swap_ema()
             checkpoint(done=False)
             if bad >= cfg.patience:
                 stopped = "early_stop"
@@ -305,6 +419,8 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
         model.load_state_dict(best_state)
     rate = n_windows / max(time.perf_counter() - t_loop, 1e-9)
     summary = {"model": model.name, "steps": step, "stopped": stopped, "best_val": best_val, "best_step": best_step,
+               "val_metric": "validation MSE (normalised)" if len(vrows) else "training loss (no validation block)",
+               "linear_fit": head_info,
                "train_minutes": elapsed / 60, "windows_per_s": rate * world, "world_size": world,
                "device": str(device), "n_parameters": model.n_parameters(), "history": history}
     if out is not None and rank == 0:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from exotraj.data.channels import ACTIVITY_CODE, HIP_ANGLE, HIP_VELOCITY
+from exotraj.data.channels import ACTIVITY_CODE, DERIVED_CHANNELS, HIP_ANGLE, HIP_VELOCITY
 from exotraj.data.preprocess import PreprocessConfig
 from exotraj.errors import ExotrajError
 from exotraj.timing import Timing
@@ -27,7 +27,8 @@ class ObservationBuffer:
                  preprocess: PreprocessConfig | None = None, sample_rate_hz: float | None = None) -> None:
         self.features = tuple(feature_names)
         self.frame_channels = tuple(frame_channels)
-        missing = [c for c in (*self.features, HIP_ANGLE["l"], HIP_ANGLE["r"]) if c not in self.frame_channels]
+        missing = [c for c in (*self.features, HIP_ANGLE["l"], HIP_ANGLE["r"])
+                   if c not in self.frame_channels and c not in DERIVED_CHANNELS]
         if missing:
             raise ExotrajError(f"the device does not provide channel(s) {sorted(set(missing))} that the "
                                f"predictor or controller needs; device channels: {list(self.frame_channels)}")
@@ -36,7 +37,13 @@ class ObservationBuffer:
         fs = sample_rate_hz or timing.rate_hz
         self.T = timing.obs_steps
         F = len(self.features)
-        self.feat_idx = np.array([self.frame_channels.index(c) for c in self.features], dtype=np.int64)
+        # derived channels (backward differences of a hip angle) are computed here sample by
+        # sample, exactly as data.preprocess.feature_matrix does offline
+        self.derived_cols = [(j, "lr".index(DERIVED_CHANNELS[c][1][-5])) for j, c in enumerate(self.features)
+                             if c in DERIVED_CHANNELS and c not in self.frame_channels]
+        self.feat_idx = np.array([self.frame_channels.index(DERIVED_CHANNELS[c][1])
+                                  if c in DERIVED_CHANNELS and c not in self.frame_channels
+                                  else self.frame_channels.index(c) for c in self.features], dtype=np.int64)
         self.angle_frame_idx = np.array([self.frame_channels.index(HIP_ANGLE[s]) for s in "lr"], dtype=np.int64)
         self.vel_frame_idx = (np.array([self.frame_channels.index(HIP_VELOCITY[s]) for s in "lr"], dtype=np.int64)
                               if all(HIP_VELOCITY[s] in self.frame_channels for s in "lr") else None)
@@ -74,6 +81,9 @@ class ObservationBuffer:
         """Append one sample (frame values in ``frame_channels`` order)."""
         x = self._x
         np.take(values, self.feat_idx, out=x)
+        a = values[self.angle_frame_idx]
+        for j, side in self.derived_cols:
+            x[j] = (a[side] - self._prev_angle[side]) / self.dt if self.count > 0 else 0.0
         if self._sos is not None:
             from scipy import signal
 
@@ -84,7 +94,6 @@ class ObservationBuffer:
         i = self.count % self.T
         self._ring[i] = x
         self._ring[i + self.T] = x
-        a = values[self.angle_frame_idx]
         if not self.calibrated and self.count < self.n_cal:
             self._cal[self.count] = a
             self._cal_act[self.count] = activity

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from exotraj.data.channels import ACTIVITY_CODE, HIP_ANGLE, HIP_TORQUE, HIP_VELOCITY, imu_channels
+from exotraj.data.channels import ACTIVITY_CODE, HIP_ANGLE, HIP_TORQUE, HIP_VELOCITY, HIP_VELOCITY_RAW, imu_channels
 from exotraj.data.preprocess import causal_lowpass
 from exotraj.data.readers import check_subjects, register_reader
 from exotraj.data.trial import Trial
@@ -108,6 +108,7 @@ def make_trial(subject_index: int, trial_index: int, cfg: SyntheticConfig) -> Tr
     noisy = np.stack([dq_l, dq_r], 1) + n * rng.normal(0, 0.4, (T, 2))
     filt = causal_lowpass(noisy, fs, 10.0, 2)
     ch[HIP_VELOCITY["l"]], ch[HIP_VELOCITY["r"]] = filt[:, 0], filt[:, 1]
+    ch[HIP_VELOCITY_RAW["l"]], ch[HIP_VELOCITY_RAW["r"]] = noisy[:, 0], noisy[:, 1]
     ch[HIP_TORQUE["l"]] = np.zeros(T)
     ch[HIP_TORQUE["r"]] = np.zeros(T)
     # Pelvis: pitch oscillates at step frequency (twice the stride frequency), vertical bounce.

@@ -4,7 +4,10 @@ Observation tokens (one per ``patch`` steps) by a shared MLP -> d_model, plus le
 t by a sinusoidal embedding + MLP, added to the encoder tokens (``t_in="encoder"``, paper Eq. 10)
 or to the decoder tokens (``t_in="decoder"``); a transformer encoder gives the condition c; the
 decoder embeds the noisy trajectory (T_p tokens) with positions, applies causal self-attention
-and cross-attention to c, and outputs v ``[T_p, 4]``.
+and cross-attention to c, and outputs ``[T_p, 4]``: the velocity field (``pred="v"``, the paper)
+or the clean trajectory (``pred="x"``, the field derived from it). The flow lives in the
+output head's space (:mod:`exotraj.models.head`): with the anchored head it carries the
+per-step-normalised remainder of the linear prediction.
 """
 
 from __future__ import annotations
@@ -27,7 +30,7 @@ class EncoderDecoderNet(nn.Module):
 
     def __init__(self, n_features: int, obs_steps: int, pred_steps: int, d_model: int, n_heads: int,
                  enc_layers: int, dec_layers: int, d_ff: int, dropout: float, patch: int,
-                 t_in: str | None, traj_patch: int = 1):
+                 t_in: str | None, traj_patch: int = 1, recent: int = 0, traj_gate: bool = False):
         super().__init__()
         if pred_steps % traj_patch:
             from exotraj.errors import ConfigError
@@ -37,11 +40,14 @@ class EncoderDecoderNet(nn.Module):
         self.pred_steps = pred_steps
         self.q = traj_patch
         n_dec = pred_steps // traj_patch
-        self.embed = PatchEmbed(n_features, obs_steps, patch, d_model)
+        self.embed = PatchEmbed(n_features, obs_steps, patch, d_model, recent=recent)
         self.t_embed = TimeEmbed(d_model) if t_in else None
         self.enc = nn.ModuleList(EncoderLayer(d_model, n_heads, d_ff, dropout) for _ in range(enc_layers))
         self.enc_norm = nn.LayerNorm(d_model)
         self.traj_in = nn.Linear(4 * traj_patch, d_model) if t_in else None
+        # a learned gate on the trajectory embedding, started small, so the step position
+        # embedding is not drowned by unit-variance noise at initialisation
+        self.traj_gate = nn.Parameter(torch.tensor(0.05)) if (t_in and traj_gate) else None
         self.dec_pos = nn.Parameter(torch.randn(1, n_dec, d_model) * 0.02)
         self.dec = nn.ModuleList(DecoderLayer(d_model, n_heads, d_ff, dropout) for _ in range(dec_layers))
         self.out_norm = nn.LayerNorm(d_model)
@@ -61,7 +67,10 @@ class EncoderDecoderNet(nn.Module):
             h = self.dec_pos.expand(c.shape[0], -1, -1)
             mask = None
         else:
-            h = self.traj_in(x.reshape(x.shape[0], -1, 4 * self.q)) + self.dec_pos
+            h = self.traj_in(x.reshape(x.shape[0], -1, 4 * self.q))
+            if self.traj_gate is not None:
+                h = h * self.traj_gate
+            h = h + self.dec_pos
             mask = self.mask
             if self.t_in == "decoder":
                 h = h + self.t_embed(t)[:, None, :]
@@ -78,48 +87,69 @@ class FlowPredictor(Predictor):
     def __init__(self, config: FlowConfig, timing, feature_names, normalizer):
         super().__init__(config, timing, feature_names, normalizer)
         c = config
-        self.net = EncoderDecoderNet(self.n_features, timing.obs_steps, timing.pred_steps, c.d_model, c.n_heads,
+        self.net = EncoderDecoderNet(self.n_net_inputs, timing.obs_steps, timing.pred_steps, c.d_model, c.n_heads,
                                      c.enc_layers, c.dec_layers, c.d_ff, c.dropout, c.patch, c.t_in,
-                                     c.traj_patch)
+                                     c.traj_patch, recent=c.recent, traj_gate=c.traj_gate)
         self.nfe = c.nfe
+
+    def _field(self, out: Tensor, x: Tensor, t: Tensor) -> Tensor:
+        """The velocity field from the network's output: itself (v-prediction) or, for
+        x-prediction, ``(x_hat - x_t) / (1 - t)`` (the straight path's velocity to ``x_hat``)."""
+        if self.config.pred == "v":
+            return out
+        return (out - x) / (1.0 - t).clamp_min(1e-3).view(-1, 1, 1)
 
     def velocity_fn(self, obs_norm: Tensor) -> flow.VelocityFn:
         """The field ``v(x, t | c)`` for these observations (encoder cached when t is in the decoder)."""
+        inp = self.net_input(obs_norm)
         if self.config.t_in == "decoder":
-            c = self.net.encode(obs_norm)
-            return lambda x, t: self.net.decode(x, t, c)
-        return lambda x, t: self.net.decode(x, t, self.net.encode(obs_norm, t))
+            c = self.net.encode(inp)
+            return lambda x, t: self._field(self.net.decode(x, t, c), x, t)
+        return lambda x, t: self._field(self.net.decode(x, t, self.net.encode(inp, t)), x, t)
 
-    def forward(self, obs_norm: Tensor, noise: Tensor | None = None) -> Tensor:
+    def residual(self, obs_norm: Tensor, noise: Tensor | None = None) -> Tensor:
         x = noise if noise is not None else obs_norm.new_zeros((obs_norm.shape[0], self.pred_steps, 4))
         return flow.euler(self.velocity_fn(obs_norm), x, self.nfe)
 
-    def _v_pair(self, obs_norm: Tensor):
-        """Both loss evaluations in one batched pass (encoder once when t is in the decoder)."""
+    def _out_pair(self, inp: Tensor):
+        """Both loss evaluations of the network in one batched pass (encoder once when t is in
+        the decoder); returns the raw network outputs."""
         net = self.net
 
-        def v_pair(xt, t, x0, t0):
+        def out_pair(xt, t, x0, t0):
             B = xt.shape[0]
             if self.config.t_in == "decoder":
-                c = net.encode(obs_norm)
+                c = net.encode(inp)
                 if t0 is None:
                     return net.decode(xt, t, c), None
-                v = net.decode(torch.cat([xt, x0]), torch.cat([t, t0]), torch.cat([c, c]))
+                o = net.decode(torch.cat([xt, x0]), torch.cat([t, t0]), torch.cat([c, c]))
             else:
                 if t0 is None:
-                    return net.decode(xt, t, net.encode(obs_norm, t)), None
+                    return net.decode(xt, t, net.encode(inp, t)), None
                 tt = torch.cat([t, t0])
-                v = net.decode(torch.cat([xt, x0]), tt, net.encode(torch.cat([obs_norm, obs_norm]), tt))
-            return v[:B], v[B:]
+                o = net.decode(torch.cat([xt, x0]), tt, net.encode(torch.cat([inp, inp]), tt))
+            return o[:B], o[B:]
 
-        return v_pair
+        return out_pair
 
     def loss(self, obs_norm: Tensor, y_norm: Tensor, generator: torch.Generator | None = None):
-        B = y_norm.shape[0]
-        x = torch.randn(y_norm.shape, generator=generator, device=y_norm.device, dtype=y_norm.dtype)
-        t = flow.sample_t(B, generator, y_norm.device, self.config.t_loc, self.config.t_scale).to(y_norm.dtype)
-        loss, fm, os_ = flow.fastfm_loss(self._v_pair(obs_norm), x, y_norm, t, float(self.config.alpha))
-        return loss, {"fm": fm.detach(), "onestep": os_.detach()}
+        y = self.to_residual(obs_norm, y_norm)
+        B = y.shape[0]
+        x = torch.randn(y.shape, generator=generator, device=y.device, dtype=y.dtype)
+        t = flow.sample_t(B, generator, y.device, self.config.t_loc, self.config.t_scale).to(y.dtype)
+        alpha = float(self.config.alpha)
+        if self.config.pred == "v":
+            loss, fm, os_ = flow.fastfm_loss(self._out_pair(self.net_input(obs_norm)), x, y, t, alpha)
+            y_hat = None
+        else:
+            loss, fm, os_, y_hat = flow.fastfm_loss_x(self._out_pair(self.net_input(obs_norm)), x, y, t, alpha)
+        logs = {"fm": fm.detach(), "onestep": os_.detach()}
+        w = float(self.config.consistency)
+        if w > 0 and y_hat is not None:
+            cons = self.consistency(obs_norm, y_hat)
+            loss = loss + w * cons
+            logs["consistency"] = cons.detach()
+        return loss, logs
 
 
 class FastFMPredictor(FlowPredictor):

@@ -18,10 +18,13 @@ class PatchEmbed(nn.Module):
 
     ``[B, T_o, F] -> [B, ceil(T_o / patch), d]``; the window is left-padded with zeros (the
     normalised mean) to a multiple of ``patch``, so the newest step always ends the last patch.
-    ``patch = 1`` is the paper's per-step token.
+    ``patch = 1`` is the paper's per-step token. ``recent > 0`` appends the newest ``recent``
+    steps as per-step tokens of their own (own embedding and positions), so the present is
+    seen at single-step resolution whatever the patch.
     """
 
-    def __init__(self, n_features: int, obs_steps: int, patch: int, d_model: int, hidden: int | None = None):
+    def __init__(self, n_features: int, obs_steps: int, patch: int, d_model: int, hidden: int | None = None,
+                 recent: int = 0):
         super().__init__()
         self.patch = patch
         self.n_tokens = -(-obs_steps // patch)
@@ -29,13 +32,21 @@ class PatchEmbed(nn.Module):
         hidden = hidden or d_model
         self.mlp = nn.Sequential(nn.Linear(n_features * patch, hidden), nn.GELU(), nn.Linear(hidden, d_model))
         self.pos = nn.Parameter(torch.randn(1, self.n_tokens, d_model) * 0.02)
+        self.recent = min(recent, obs_steps) if patch > 1 else 0
+        if self.recent:
+            self.recent_mlp = nn.Sequential(nn.Linear(n_features, hidden), nn.GELU(), nn.Linear(hidden, d_model))
+            self.recent_pos = nn.Parameter(torch.randn(1, self.recent, d_model) * 0.02)
 
     def forward(self, obs: Tensor) -> Tensor:
+        newest = obs[:, -self.recent:, :] if self.recent else None
         if self.pad:
             obs = F.pad(obs, (0, 0, self.pad, 0))
         B = obs.shape[0]
         x = obs.reshape(B, self.n_tokens, -1)
-        return self.mlp(x) + self.pos
+        h = self.mlp(x) + self.pos
+        if newest is not None:
+            h = torch.cat([h, self.recent_mlp(newest) + self.recent_pos], dim=1)
+        return h
 
 
 def sinusoidal(t: Tensor, dim: int, max_period: float = 10000.0, scale: float = 1000.0) -> Tensor:

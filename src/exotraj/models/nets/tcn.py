@@ -31,11 +31,11 @@ class TCNPredictor(Predictor):
     def __init__(self, config: TCNConfig, timing, feature_names, normalizer):
         super().__init__(config, timing, feature_names, normalizer)
         c = config
-        self.embed = PatchEmbed(self.n_features, timing.obs_steps, c.patch, c.channels)
+        self.embed = PatchEmbed(self.n_net_inputs, timing.obs_steps, c.patch, c.channels)
         self.blocks = nn.Sequential(*(CausalBlock(c.channels, c.kernel, 2 ** i, c.dropout) for i in range(c.levels)))
         self.head = nn.Sequential(nn.Linear(c.channels, c.head_hidden), nn.GELU(),
                                   nn.Linear(c.head_hidden, timing.pred_steps * 4))
 
-    def forward(self, obs_norm: Tensor, noise: Tensor | None = None) -> Tensor:
-        h = self.blocks(self.embed(obs_norm).transpose(1, 2))
+    def residual(self, obs_norm: Tensor, noise: Tensor | None = None) -> Tensor:
+        h = self.blocks(self.embed(self.net_input(obs_norm)).transpose(1, 2))
         return self.head(h[:, :, -1]).reshape(-1, self.pred_steps, 4)

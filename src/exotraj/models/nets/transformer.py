@@ -16,8 +16,8 @@ class TransformerPredictor(Predictor):
     def __init__(self, config: TransformerConfig, timing, feature_names, normalizer):
         super().__init__(config, timing, feature_names, normalizer)
         c = config
-        self.net = EncoderDecoderNet(self.n_features, timing.obs_steps, timing.pred_steps, c.d_model, c.n_heads,
-                                     c.enc_layers, c.dec_layers, c.d_ff, c.dropout, c.patch, None)
+        self.net = EncoderDecoderNet(self.n_net_inputs, timing.obs_steps, timing.pred_steps, c.d_model, c.n_heads,
+                                     c.enc_layers, c.dec_layers, c.d_ff, c.dropout, c.patch, None, recent=c.recent)
 
-    def forward(self, obs_norm: Tensor, noise: Tensor | None = None) -> Tensor:
-        return self.net.decode(None, None, self.net.encode(obs_norm))
+    def residual(self, obs_norm: Tensor, noise: Tensor | None = None) -> Tensor:
+        return self.net.decode(None, None, self.net.encode(self.net_input(obs_norm)))
