@@ -68,3 +68,36 @@ def test_registry_and_errors():
         make_controller("pd", config=MPCConfig())
     with pytest.raises(ConfigError, match="reference steps"):
         replay(make_controller("pd"), _targets(10), np.zeros((10, 5, 4)))
+
+
+def test_fair_impulse_hits_both_controllers_at_the_same_rate():
+    """On a seeded run, the impulse lands in a row each controller reads at every tick (MPC rows
+    0..N, PD row L), at the same ticks; drawn over all rows, the PD would be hit far less."""
+    from exotraj.control.disturb import hit_rate
+    from exotraj.timing import Timing
+
+    t = Timing()
+    mpc_rows, pd_rows = np.arange(t.horizon + 1), np.array([t.usage_steps])
+    refs = np.zeros((3000, t.usage_steps + 1, 4))
+    a = disturb(refs, "pulse", 1.0, seed=3, used_rows=mpc_rows)
+    b = disturb(refs, "pulse", 1.0, seed=3, used_rows=pd_rows)
+    assert hit_rate(refs, a, mpc_rows) == hit_rate(refs, b, pd_rows) == 1.0
+    # the unfair draw (all 21 rows): PD in about 1 tick of 21, MPC in 16 of 21
+    u = disturb(refs, "pulse", 1.0, seed=3)
+    assert hit_rate(refs, u, pd_rows) == pytest.approx(1 / 21, abs=0.01)
+    assert hit_rate(refs, u, mpc_rows) == pytest.approx(16 / 21, abs=0.02)
+    # the rows an MPC sees hit are uniform over its rows
+    hit_rows = np.nonzero(a[:, :, 0])[1]
+    assert set(hit_rows) == set(mpc_rows.tolist())
+
+
+def test_gaussian_noise_follows_the_predictions_of_the_schedule():
+    """With the schedule, noise is drawn per prediction: two ticks reading the same prediction at
+    ages k and k + 1 see the same noise shifted by one row."""
+    refs = np.zeros((10, 16, 4))
+    pids = np.array([1] * 5 + [2] * 5)
+    ages = np.array([1, 2, 3, 4, 5] * 2)
+    g = disturb(refs, "gauss", 0.1, seed=0, pred_ids=pids, ages=ages, pred_steps=40)
+    np.testing.assert_array_equal(g[0, 1:], g[1, :-1])  # age 1 -> 2: rows shift by one
+    np.testing.assert_array_equal(g[3, 1:], g[4, :-1])
+    assert not np.array_equal(g[4, :-1], g[5, 1:])  # the next prediction has its own noise

@@ -61,7 +61,7 @@ def test_reference_fn_hook_is_used():
     a = evaluate_control([tr], progress=False, ratios=(20.0,), disturbances=(("none", 0.0),), reference_fn=ref_fn)
     b = evaluate_control([tr], progress=False, ratios=(20.0,), disturbances=(("none", 0.0),))
     assert a["mpc"]["C_mpc"] == pytest.approx(b["mpc"]["C_mpc"])
-    assert a["meta"]["reference"].startswith("predictor")
+    assert a["meta"]["reference"] == "predicted" and b["meta"]["reference"] == "true-future"
 
 
 def test_report_and_plot(result, tmp_path):
@@ -92,3 +92,34 @@ def test_real_recording_end_to_end():
     res = evaluate_control([tr], progress=False, ratios=(20.0,), disturbances=(("gauss", 0.1), ("none", 0.0)))
     assert res["mpc"]["n_cycles"] > 0
     assert 0 < res["mpc"]["C_mpc"] <= 1 and 0 < res["pd"]["C_mpc"] <= 1
+
+
+def test_loop_faithful_eval_uses_the_devices_state_and_the_loops_schedule():
+    """Through the run-time loop: the controllers get the device's causal velocity (not the
+    zero-phase label) and the scheduler's references (ages 1..L-N, one prediction per L-N ticks)."""
+    from exotraj.evaluation.control_eval import evaluate_control_loop
+    from exotraj.evaluation.loop_references import loop_inputs
+    from exotraj.runtime.fakes import ExtrapolatingPredictor, synthetic_gait_trial
+    from exotraj.timing import Timing
+
+    t = Timing()
+    tr = synthetic_gait_trial(duration_s=9.0)
+    pred = ExtrapolatingPredictor(t)
+    li = loop_inputs(tr, pred, t, t.usage_steps + 1)
+    assert set(np.unique(li.ages)) == set(range(1, t.steps_per_prediction + 1))
+    # each prediction serves L - N consecutive ticks
+    _, counts = np.unique(li.pred_ids, return_counts=True)
+    assert (counts[1:-1] == t.steps_per_prediction).all()
+    # the state's velocity is the device channel, as the loop's observation buffer reports it
+    dev_vel = np.c_[tr.channels["hip_flexion_velocity_l_rad_s"], tr.channels["hip_flexion_velocity_r_rad_s"]]
+    np.testing.assert_allclose(li.states[:, 2:], dev_vel[li.ticks])
+    res = evaluate_control_loop([tr], pred, t, progress=False, ratios=(20.0,),
+                                disturbances=(("pulse", 1.0), ("none", 0.0)))
+    assert res["meta"]["reference"] == "predicted"
+    assert any("device" in s for s in res["meta"]["state"])
+    for name in ("mpc", "pd"):
+        hit = [r for r in res[name]["robustness"] if r["noise"] == "pulse"][0]["hit_rate"]
+        assert hit == 1.0  # the fair impulse: every tick, in a row the controller reads
+    up = evaluate_control_loop([tr], None, t, reference="true-future", progress=False, ratios=(20.0,),
+                               disturbances=(("none", 0.0),))
+    assert up["meta"]["reference"] == "true-future" and up["mpc"]["n_cycles"] > 0

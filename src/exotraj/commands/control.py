@@ -25,8 +25,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     e = sub.add_parser("control-eval", help="comfort and robustness of MPC vs PD torques (paper Table 4)")
     add_dataset_args(e, default="hipexo-kang")
-    e.add_argument("--predictor", default=None, metavar="RUN_DIR", help="references from a trained predictor "
-                   "(default: the true future)")
+    e.add_argument("--predictor", default=None, metavar="RUN_DIR", help="references from a trained predictor, "
+                   "scheduled as the run-time loop does (default: the true future, the upper bound)")
+    e.add_argument("--true-future", action="store_true", help="with --predictor: the true future as reference "
+                   "on the same ticks and states (the upper bound)")
+    e.add_argument("--backend", default="auto", help="inference backend for --predictor (default auto: ONNX "
+                   "Runtime when installed, else torch)")
     e.add_argument("--max-trials", type=int, default=None, help="use the first N trials only")
     e.add_argument("--seed", type=int, default=0, help="disturbance seed (default 0)")
     e.add_argument("--json", default=None, metavar="OUT", help="write the results as JSON ('-' = stdout)")
@@ -68,46 +72,22 @@ def cmd_bench_mpc(args: argparse.Namespace) -> int:
     return 0
 
 
-def _predictor_reference_fn(run_dir: str, timing):
-    """Small hook: references from ``load_predictor(run_dir)``; see the module doc of control_eval."""
-    try:
-        from exotraj.models.registry import load_predictor
-    except ImportError as e:
-        raise ExotrajError("--predictor needs the trained-model support (exotraj.models), not available") from e
-    import numpy as np
-
-    pred = load_predictor(run_dir)
-    t = getattr(pred, "timing", timing)
-    n_ref = max(timing.horizon, timing.usage_steps) + 1
-
-    def reference_fn(trial) -> np.ndarray:
-        feats, targets = np.asarray(trial.features, dtype=np.float32), np.asarray(trial.targets)
-        T, To = len(targets), t.obs_steps
-        out = np.full((T, n_ref, 4), np.nan)
-        ends = np.arange(To - 1, T)
-        for i in range(0, len(ends), 256):
-            e = ends[i : i + 256]
-            obs = np.stack([feats[k - To + 1 : k + 1] for k in e])
-            y = np.asarray(pred.predict(obs))  # (B, T_p, 4): steps k+1 .. k+T_p
-            out[e, 0] = targets[e]  # row 0 = now: the measured state
-            out[e, 1:] = y[:, : n_ref - 1]
-        return out
-
-    return reference_fn
-
-
 def cmd_control_eval(args: argparse.Namespace) -> int:
-    from exotraj.evaluation.control_eval import evaluate_control
+    from exotraj.evaluation.control_eval import evaluate_control_loop
     from exotraj.evaluation.control_eval import control_markdown, control_plot
-    from exotraj.timing import Timing
 
-    trials, cfg, prepare = _prepared(args)
+    trials = load_from_args(args)
+    if not trials:
+        raise ExotrajError(f"no trials found for dataset {args.dataset} at {args.root} (subjects {args.subjects})")
     if args.max_trials is not None:
         trials = trials[: args.max_trials]
-    prepared = [prepare(t, cfg) for t in trials]
-    timing = Timing()
-    ref_fn = _predictor_reference_fn(args.predictor, timing) if args.predictor else None
-    res = evaluate_control(prepared, timing, reference_fn=ref_fn, seed=args.seed)
+    predictor = None
+    if args.predictor:
+        from exotraj.runtime.inference import make_inference_backend
+
+        predictor = make_inference_backend(args.predictor, args.backend)
+    reference = "true-future" if (args.true_future or predictor is None) else "predicted"
+    res = evaluate_control_loop(trials, predictor, reference=reference, seed=args.seed)
     command = "exotraj " + " ".join(shlex.quote(a) for a in sys.argv[1:])
     res["meta"]["command"] = command
     md = control_markdown(res, command, plot=args.plot)

@@ -22,7 +22,9 @@ from exotraj.errors import ExotrajError
 def register(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser("run", help="run the 200 Hz assistance loop on a device (replay or TCP)")
     r.add_argument("--model", required=True, help="RUN_DIR of a trained predictor (or fake:extrapolate)")
-    r.add_argument("--backend", default="torch", help="inference backend (default torch)")
+    r.add_argument("--backend", default="auto", choices=("auto", "onnx", "torch"),
+                   help="inference backend (default auto: ONNX Runtime when installed, the run's model exported "
+                        "once and cached beside the checkpoint after a parity check; else torch)")
     r.add_argument("--device", required=True, help="replay:PATH (a trial file or folder) or tcp:HOST:PORT")
     r.add_argument("--dataset", default=None, help="dataset reader for replay:PATH when the path cannot tell")
     r.add_argument("--realtime", action="store_true",
@@ -129,7 +131,9 @@ def _print_summary(s: dict) -> None:
         shares = ", ".join(f"{k} {100 * v['share']:.2f} %" for k, v in sv["paths"].items())
         print(f"solver paths: {shares}; slowest solve {sv['max_solve_ms']:.3f} ms, "
               f"{sv['solves_over_1ms']} over 1 ms")
-    print(f"inference:        {ms(s['inference_ms'])}")
+    be = s.get("backend") or {}
+    print(f"inference:        {ms(s['inference_ms'])} (backend {be.get('name')}"
+          f"{'; ' + be['note'] if be.get('note') else ''})")
     print(f"predictions {s['predictions']}, late {s['late_predictions']}, on time "
           f"{s['inference_on_time_fraction']}")
     if ade["angle"] is not None:

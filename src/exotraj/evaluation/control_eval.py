@@ -2,9 +2,12 @@
 Table 4, Fig. 7 and appendix Table A2; SPEC section 5).
 
 Every controller runs as on a wearer (:func:`exotraj.control.replay.replay`): each tick starts
-from the recorded state and only u_0 is applied. References are the true future (default) or
-a predictor's output (``reference_fn``). Metrics are per gait cycle (cycles segmented from each
-hip's recorded angle), pooled over both hips and all trials, as mean and standard deviation.
+from the measured state and only u_0 is applied. :func:`evaluate_control_loop` (the command)
+takes state and references from the run-time loop itself (the device's state, the loop's
+prediction schedule; :mod:`exotraj.evaluation.loop_references`), with a trained predictor or the
+true future as the upper bound; :func:`evaluate_control` keeps the idealised setting (targets
+as state, a fresh reference every tick). Metrics are per gait cycle (cycles segmented from each
+hip's angle), pooled over both hips and all trials, as mean and standard deviation.
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ from tqdm import tqdm
 
 from exotraj.control.config import MPCConfig, PDConfig
 from exotraj.control.controller import Controller, make_controller
-from exotraj.control.disturb import DISTURBANCES, disturb
+from exotraj.control.disturb import DISTURBANCES, disturb, hit_rate
 from exotraj.control.metrics import PROFILE_POINTS, cycle_metrics, robustness, segment_gait_cycles, smoothness_rms
 from exotraj.control.replay import future_windows, replay
 from exotraj.errors import DataError
@@ -71,8 +74,27 @@ def _references(trial, n_ref: int, reference_fn) -> tuple[np.ndarray, np.ndarray
     return targets[first:last], refs[first:last, :n_ref]
 
 
+@dataclass
+class EvalItem:
+    """One recording's controller inputs per tick: ``states`` (T, 4), ``refs`` (T, n_ref, 4) and,
+    when they come from the loop's schedule, the prediction id and age of each tick."""
+
+    name: str
+    states: np.ndarray
+    refs: np.ndarray
+    pred_ids: np.ndarray | None = None
+    ages: np.ndarray | None = None
+
+
 def _run(controller: Controller, states, refs, bar) -> np.ndarray:
     return replay(controller, states, refs, progress=bar.update if bar is not None else None)
+
+
+#: what the controllers are given as the measured state
+STATE_TARGETS = ["hip_flexion_angle_l_rad (calibrated)", "hip_flexion_angle_r_rad (calibrated)",
+                 "hip_flexion_velocity_label_l_rad_s (zero-phase)", "hip_flexion_velocity_label_r_rad_s (zero-phase)"]
+STATE_DEVICE = ["hip_flexion_angle_l_rad (calibrated online)", "hip_flexion_angle_r_rad (calibrated online)",
+                "hip_flexion_velocity_l_rad_s (device, causal)", "hip_flexion_velocity_r_rad_s (device, causal)"]
 
 
 def evaluate_control(trials: Sequence, timing: Timing | None = None, mpc_config: MPCConfig | None = None,
@@ -80,21 +102,98 @@ def evaluate_control(trials: Sequence, timing: Timing | None = None, mpc_config:
                      reference_fn: Callable[[object], np.ndarray] | None = None, seed: int = 0,
                      ratios: Sequence[float] = UV_RATIOS, disturbances=DISTURBANCES,
                      progress: bool = True) -> dict:
-    """Comfort, robustness and the U/V ablation over prepared trials (``.targets`` (T, 4))."""
+    """Comfort, robustness and the U/V ablation over prepared trials (``.targets`` (T, 4)): the
+    targets are the state, references the true future or ``reference_fn``'s (not the loop's
+    conditions: :func:`evaluate_control_loop` is)."""
     timing = timing or Timing()
+    n_ref = max(timing.horizon, (pd_config.lookahead if pd_config and pd_config.lookahead else timing.usage_steps)) + 1
+    items = []
+    for tr in trials:
+        states, refs = _references(tr, n_ref, reference_fn)
+        items.append(EvalItem(f"{tr.trial.subject}/{tr.trial.name}", states, refs))
+    meta = {"reference": "predicted" if reference_fn is not None else "true-future", "state": STATE_TARGETS,
+            "schedule": "fresh reference every tick (not the loop's)"}
+    return evaluate_items(items, timing, mpc_config, pd_config, seed=seed, ratios=ratios,
+                          disturbances=disturbances, progress=progress, meta=meta)
+
+
+def evaluate_control_loop(trials: Sequence, predictor=None, timing: Timing | None = None,
+                          mpc_config: MPCConfig | None = None, pd_config: PDConfig | None = None, *,
+                          reference: str = "predicted", seed: int = 0, ratios: Sequence[float] = UV_RATIOS,
+                          disturbances=DISTURBANCES, progress: bool = True) -> dict:
+    """The loop's conditions: raw trials replayed through the run-time loop
+    (:func:`exotraj.evaluation.loop_references.loop_inputs`): the device's state (calibrated angle,
+    causal device velocity) and the scheduler's references from ``predictor`` (``reference=
+    "predicted"``), or the true future (calibrated angle, zero-phase velocity label) on the same
+    ticks (``"true-future"``: the upper bound; ``predictor`` then only drives the schedule, and
+    defaults to a stand-in)."""
+    from exotraj.data.preprocess import prepare_trial
+    from exotraj.evaluation.loop_references import loop_inputs
+    from exotraj.runtime.inference import preprocess_of
+
+    if reference not in ("predicted", "true-future"):
+        raise DataError(f"reference must be 'predicted' or 'true-future', got {reference!r}")
+    if predictor is None:
+        if reference == "predicted":
+            raise DataError("predicted references need a predictor (--predictor RUN_DIR)")
+        from exotraj.runtime.fakes import ExtrapolatingPredictor
+
+        predictor = ExtrapolatingPredictor(timing)
+    timing = timing or predictor.timing
+    pd_look = pd_config.lookahead if pd_config and pd_config.lookahead else timing.usage_steps
+    n_ref = max(timing.horizon, pd_look) + 1
+    pre = preprocess_of(predictor)
+    items, late, preds = [], 0, 0
+    for tr in tqdm(trials, desc="loop replays", unit="trial", disable=not progress):
+        li = loop_inputs(tr, predictor, timing, n_ref)
+        late += li.summary["late_predictions"]
+        preds += li.summary["predictions"]
+        if len(li.ticks) < 4 * n_ref:
+            continue
+        # the longest stretch of consecutive controller ticks (a safety hold would cut the run)
+        brk = np.flatnonzero(np.diff(li.ticks) != 1)
+        bounds = np.r_[0, brk + 1, len(li.ticks)]
+        k = int(np.argmax(np.diff(bounds)))
+        sl = slice(bounds[k], bounds[k + 1])
+        ticks, states, refs = li.ticks[sl], li.states[sl], li.refs[sl]
+        if reference == "true-future":
+            targets = prepare_trial(tr, pre).targets
+            idx = ticks[:, None] + np.arange(n_ref)[None, :]
+            keep = idx[:, -1] < len(targets)
+            ticks, states, idx = ticks[keep], states[keep], idx[keep]
+            refs = targets[idx]
+            sl = slice(sl.start, sl.start + len(ticks))
+        items.append(EvalItem(f"{tr.subject}/{tr.name}", states, refs, li.pred_ids[sl], li.ages[sl]))
+    if not items:
+        raise DataError("no trial gave a run of controller ticks in the loop (too short, or a safety fault)")
+    meta = {"reference": reference, "state": STATE_DEVICE,
+            "schedule": (f"the run-time loop's PredictionScheduler: a prediction every L - N = "
+                         f"{timing.steps_per_prediction} ticks, latency i = {timing.latency_steps}, rows shifted by age"),
+            "late_predictions": late, "predictions": preds,
+            "predictor": getattr(predictor, "exotraj_source", None) or type(predictor).__name__}
+    return evaluate_items(items, timing, mpc_config, pd_config, seed=seed, ratios=ratios,
+                          disturbances=disturbances, progress=progress, meta=meta)
+
+
+def evaluate_items(items: Sequence[EvalItem], timing: Timing, mpc_config: MPCConfig | None = None,
+                   pd_config: PDConfig | None = None, *, seed: int = 0, ratios: Sequence[float] = UV_RATIOS,
+                   disturbances=DISTURBANCES, progress: bool = True, meta: dict | None = None) -> dict:
+    """MPC and PD on each item's inputs; disturbances per :mod:`exotraj.control.disturb` with
+    each controller's own rows for the impulse and the same seed (common random numbers)."""
     mpc_config = mpc_config or MPCConfig()
     mpc = make_controller("mpc", timing, mpc_config)
     pd = make_controller("pd", timing, pd_config)
-    n_ref = max(mpc.ref_steps, pd.ref_steps)
+    used = {"mpc": np.arange(mpc.ref_steps), "pd": np.array([pd.law.lookahead])}
     ablation = {r: (mpc if np.isclose(r, mpc_config.uv_ratio) else
                     make_controller("mpc", timing, mpc_config.with_uv_ratio(r))) for r in ratios}
     pools: dict[tuple, _Pool] = {}
-    prepared = [(tr, *_references(tr, n_ref, reference_fn)) for tr in trials]
+    hits: dict[tuple, list] = {}
     n_runs = 2 * len(disturbances) + sum(1 for r, c in ablation.items() if c is not mpc)
-    total = sum(len(s) for _, s, _ in prepared) * n_runs
+    total = sum(len(it.states) for it in items) * n_runs
     bar = tqdm(total=total, desc="control-eval", unit="tick", disable=not progress, mininterval=1.0)
     n_cycles = 0
-    for ti, (trial, states, refs) in enumerate(prepared):
+    for ti, item in enumerate(items):
+        states, refs = item.states, item.refs
         cycles = [segment_gait_cycles(states[:, j], timing.dt) for j in range(2)]
         n_cycles += sum(len(c) for c in cycles)
         clean = {"mpc": _run(mpc, states, refs, bar), "pd": _run(pd, states, refs, bar)}
@@ -104,7 +203,10 @@ def evaluate_control(trials: Sequence, timing: Timing | None = None, mpc_config:
                 if kind == "none":
                     u = clean[name]
                 else:
-                    u = _run(ctl, states, disturb(refs, kind, level, seed + 1000 * ti + di), bar)
+                    dref = disturb(refs, kind, level, seed + 1000 * ti + di, used_rows=used[name],
+                                   pred_ids=item.pred_ids, ages=item.ages, pred_steps=timing.pred_steps)
+                    hits.setdefault((name, kind, level), []).append(hit_rate(refs, dref, used[name]))
+                    u = _run(ctl, states, dref, bar)
                 pool = pools.setdefault((name, kind, level), _Pool())
                 pool.whole_srms.append(smoothness_rms(u))
                 for j in range(2):
@@ -129,10 +231,12 @@ def evaluate_control(trials: Sequence, timing: Timing | None = None, mpc_config:
     bar.close()
     if n_cycles == 0:
         raise DataError("no gait cycles found in the trials (need walking with clear hip flexion peaks)")
-    return _summarise(pools, disturbances, ablation, mpc_config, timing, trials, seed, reference_fn is not None)
+    out = _summarise(pools, disturbances, ablation, mpc_config, timing, items, seed, hits)
+    out["meta"].update(meta or {})
+    return out
 
 
-def _summarise(pools, disturbances, ablation, mpc_config, timing, trials, seed, predicted) -> dict:
+def _summarise(pools, disturbances, ablation, mpc_config, timing, items, seed, hits) -> dict:
     out: dict = {}
     for name in ("mpc", "pd"):
         clean = pools[(name, "none", 0.0)]
@@ -141,9 +245,11 @@ def _summarise(pools, disturbances, ablation, mpc_config, timing, trials, seed, 
         for kind, level in disturbances:
             p = pools[(name, kind, level)]
             a, cm, rm = _ms(p.a_diff), _ms(p.comfort), _ms(p.r_mpc)
+            h = hits.get((name, kind, level))
             rob.append({"noise": kind, "level": level, "a_diff_l2": a[0], "a_diff_l2_std": a[1],
                         "C_mpc": cm[0], "C_mpc_std": cm[1], "R_mpc": rm[0], "R_mpc_std": rm[1],
-                        "S_rms": _ms(p.s_rms)[0], "T_shift": _ms(p.t_shift)[0]})
+                        "S_rms": _ms(p.s_rms)[0], "T_shift": _ms(p.t_shift)[0],
+                        "hit_rate": float(np.mean(h)) if h else 0.0})
         out[name] = {"S_rms": s[0], "S_rms_std": s[1], "T_shift": t[0], "T_shift_std": t[1],
                      "C_mpc": c[0], "C_mpc_std": c[1], "S_rms_whole_run": float(np.mean(clean.whole_srms)),
                      "n_cycles": len(clean.s_rms), "robustness": rob,
@@ -161,8 +267,12 @@ def _summarise(pools, disturbances, ablation, mpc_config, timing, trials, seed, 
         out["uv_ratio"].append({"ratio": r, "R": mpc_config.Q[0] / r, "S_rms": _ms(p.s_rms)[0],
                                 "T_shift": _ms(p.t_shift)[0], "C_mpc": _ms(p.comfort)[0],
                                 "S_rms_whole_run": float(np.mean(p.whole_srms))})
-    out["meta"] = {"trials": [f"{t.trial.subject}/{t.trial.name}" for t in trials], "seed": seed,
-                   "reference": "predictor" if predicted else "true future (recorded targets shifted)",
+    out["meta"] = {"trials": [it.name for it in items], "seed": seed,
+                   "ticks": int(sum(len(it.states) for it in items)),
+                   "disturbance": ("Gaussian: every step of every prediction (per prediction when the loop's "
+                                   "schedule is known, else per tick); impulse: at every tick one step, uniform "
+                                   "among the rows the controller reads (MPC rows 0..N, PD row L), the same "
+                                   "seed for both controllers"),
                    "profile_points": PROFILE_POINTS, "timing": timing.to_dict(), "mpc": mpc_config.to_dict()}
     return out
 
@@ -177,10 +287,15 @@ def control_markdown(res: dict, command: str, plot: str | None = None) -> str:
     m, p = res["mpc"], res["pd"]
     L = [f"# Torque from trajectories: MPC vs PD, comfort and robustness", "",
          f"Generated by: `{command}`", "",
-         f"References: {res['meta']['reference']}; {len(res['meta']['trials'])} trials, "
-         f"{m['n_cycles']} gait cycles (both hips pooled); disturbance seed {res['meta']['seed']}. "
-         "Each tick starts from the recorded state and applies u_0 only (as on a wearer). "
-         "Values are mean +- std over gait cycles.", "",
+         f"References: **{res['meta']['reference']}**"
+         f"{' (the upper bound: the recorded future)' if res['meta']['reference'] == 'true-future' else ''}"
+         f"{', predictor ' + str(res['meta']['predictor']) if res['meta'].get('predictor') and res['meta']['reference'] == 'predicted' else ''}; "
+         f"schedule: {res['meta'].get('schedule', '?')}. {len(res['meta']['trials'])} trials, "
+         f"{res['meta'].get('ticks', '?')} controller ticks, "
+         f"{m['n_cycles']} gait cycles (both hips pooled); disturbance seed {res['meta']['seed']}.", "",
+         f"State given to the controllers: {', '.join(res['meta'].get('state', []))}. Each tick starts from "
+         "that measured state and applies u_0 only (as on a wearer). Values are mean +- std over gait cycles.", "",
+         f"Disturbances: {res['meta'].get('disturbance', '')}.", "",
          "## Comfort, clean reference (paper: MPC above PD)", "",
          "| controller | S_rms | T_shift | C_mpc | S_rms (whole run) | paper S_rms / T_shift / C_mpc |",
          "|---|---|---|---|---|---|"]
@@ -203,7 +318,10 @@ def control_markdown(res: dict, command: str, plot: str | None = None) -> str:
                  f"{rm['R_mpc']:.3f} +- {rm['R_mpc_std']:.3f} | {rp['a_diff_l2']:.2f} +- {rp['a_diff_l2_std']:.2f} | "
                  f"{rp['C_mpc']:.3f} | {rp['R_mpc']:.3f} +- {rp['R_mpc_std']:.3f} | {pas} |")
     worst = min(r["R_mpc"] for r in m["robustness"])
-    L += ["", f"Claim R_mpc >= 0.93 under every disturbance (MPC): {_verdict(worst >= 0.93)} (lowest {worst:.3f}).",
+    hits = ", ".join(f"{r['noise']} {r['level']:g}: MPC {r.get('hit_rate', 0):.3f} / PD {q.get('hit_rate', 0):.3f}"
+                     for r, q in zip(m["robustness"], p["robustness"]) if r["noise"] == "pulse")
+    L += ["", f"Claim R_mpc >= 0.95 under every disturbance (MPC): {_verdict(worst >= 0.95)} (lowest {worst:.3f}).",
+          "", f"Impulse hit rate (share of ticks whose read rows were hit): {hits}.",
           "", "## U/V ratio ablation (paper appendix Table A2), clean reference", "",
           "| U/V (Q_angle / R) | R | S_rms | T_shift | C_mpc | paper S_rms / C_mpc |", "|---|---|---|---|---|---|"]
     for u in res["uv_ratio"]:

@@ -39,10 +39,40 @@ class PredictorLike(Protocol):
     def predict(self, obs: np.ndarray, nfe: int | None = None, noise: str = "zero") -> np.ndarray: ...
 
 
-def make_inference_backend(model_path_or_run_dir, backend: str = "torch") -> PredictorLike:
-    """A predictor for the run-time loop. ``torch``: the model saved in RUN_DIR/model.pt (as
-    :func:`exotraj.models.registry.load_predictor`), with its pre-processing attached as
-    ``preprocess`` so the observation buffer builds inputs the way training did."""
+def make_inference_backend(model_path_or_run_dir, backend: str = "auto") -> PredictorLike:
+    """A predictor for the run-time loop; ``exotraj_source = (path, backend that runs)``.
+
+    - ``auto`` (the default): ONNX Runtime when it is installed (the fastest batch-1 backend here:
+      a 120 s real-time replay had inference p99 8.05 ms with torch, 2.17 ms with ONNX Runtime),
+      the run's model exported on first use and cached beside the checkpoint (``RUN_DIR/model.onnx``,
+      re-exported when ``model.pt`` is newer) after a parity check against PyTorch; torch when
+      ONNX Runtime is missing or the export or its parity check fails (``exotraj_backend_note``
+      says why).
+    - ``torch``: the model saved in RUN_DIR/model.pt (as :func:`exotraj.models.registry.load_predictor`),
+      with its pre-processing attached as ``preprocess`` so the observation buffer builds inputs
+      the way training did.
+    - ``onnx``: ONNX Runtime, or an error.
+    """
+    if backend == "auto":
+        from pathlib import Path
+
+        note = None
+        if Path(str(model_path_or_run_dir)).suffix == ".onnx":
+            return make_inference_backend(model_path_or_run_dir, "onnx")
+        try:
+            import onnxruntime  # noqa: F401
+        except ImportError:
+            note = "onnxruntime not installed"
+        if note is None:
+            try:
+                model = make_inference_backend(model_path_or_run_dir, "onnx")
+                model.exotraj_backend_note = "auto: ONNX Runtime (export cached beside the checkpoint)"
+                return model
+            except ExotrajError as e:
+                note = f"ONNX export or parity check failed: {e}"
+        model = make_inference_backend(model_path_or_run_dir, "torch")
+        model.exotraj_backend_note = f"auto: torch ({note})"
+        return model
     if backend == "torch":
         try:
             from exotraj.models.registry import predictor_from_payload, read_payload
@@ -60,7 +90,7 @@ def make_inference_backend(model_path_or_run_dir, backend: str = "torch") -> Pre
         model = load_backend(model_path_or_run_dir, backend)
         model.exotraj_source = (str(model_path_or_run_dir), backend)
         return model
-    raise ExotrajError(f"backend {backend!r} not available (torch, onnx)")
+    raise ExotrajError(f"backend {backend!r} not available (auto, torch, onnx)")
 
 
 def preprocess_of(predictor) -> PreprocessConfig:

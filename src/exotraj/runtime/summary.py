@@ -109,6 +109,13 @@ def miss_split(table: np.ndarray, col: dict, dt: float) -> dict:
     return {"own_work": int(own.sum()), "woke_late": int(woke.sum()), "paused_in_tick": int((miss & ~own & ~woke).sum())}
 
 
+def _backend(predictor) -> dict:
+    """Which inference backend ran (and, for the automatic choice, why)."""
+    src = getattr(predictor, "exotraj_source", None)
+    return {"name": src[1] if src else type(predictor).__name__,
+            "note": getattr(predictor, "exotraj_backend_note", None)}
+
+
 def summarize(loop) -> dict:
     table = loop.recorder.table()
     col = loop.recorder.col
@@ -153,6 +160,7 @@ def summarize(loop) -> dict:
         "stop_reason": loop.stop_reason,
         "repeated_samples": loop.repeated_samples,
         "controller": loop.controller_name,
+        "backend": _backend(loop.predictor),
         "solver": solver_paths(table, col),
         "rt_priority_applied": loop.rt_priority_applied,
         "device": loop.device.stats() if hasattr(loop.device, "stats") else {},
