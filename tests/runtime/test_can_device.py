@@ -90,10 +90,10 @@ def _check_sent_torque(r, lp):
     tq = _torque(lp)
     for mid, j in ((1, 0), (2, 1)):
         c = r.cmds(mid)
-        assert len(c) == lp.ticks + 2  # open's zero command, one per tick, close's zero command
+        assert len(c) == lp.ticks + 1  # one per tick, close's zero command
         assert np.abs(c).max() <= lim + HALF_CODE_T + 1e-12
         sign = r.dev.cfg.ordered()[j].sign  # motor torque = sign * hip torque
-        np.testing.assert_allclose(c[1:-1], sign * tq[:, j], atol=HALF_CODE_T + 1e-12)
+        np.testing.assert_allclose(c[:-1], sign * tq[:, j], atol=HALF_CODE_T + 1e-12)
 
 
 def test_nominal_run_maps_angles_and_closes(rig, gait_trial):
@@ -102,16 +102,17 @@ def test_nominal_run_maps_angles_and_closes(rig, gait_trial):
     assert s["safety_events"] == [] and s["ticks"] == 1000
     assert s["max_abs_torque_nm"] > 5.0
     c = s["can"]
-    assert c["replies"] == 2 * (1 + 1 + 1000 + 2)  # enter, open's command, one per tick, close's two frames
+    assert c["replies"] == 2 * (1 + 1000 + 2)  # enter, one per tick, close's two frames
     assert c["lost_replies"] == c["late_replies"] == c["bus_errors"] == 0 and c["error_codes"] == {}
     assert c["read_ms"]["p50"] is not None and c["write_ms"]["p50"] is not None
     assert c["closed_with"] == ["zero_torque", "exit_motor_mode"]
     table = lp.recorder.table()
     col = lp.recorder.col
-    traj = _traj(gait_trial)[:1000]
-    np.testing.assert_allclose(table[:, col[HIP_ANGLE["l"]]], traj[:, 0], atol=25 / 65535)
-    np.testing.assert_allclose(table[:, col[HIP_ANGLE["r"]]], traj[:, 1] + 0.1, atol=25 / 65535)
-    np.testing.assert_allclose(table[:, col[HIP_VELOCITY["r"]]], traj[:, 3], atol=100 / 4095)
+    traj = _traj(gait_trial)[:999]  # tick k reads the reply to tick k - 1's command (none at tick 0)
+    assert np.isnan(table[0, col[HIP_ANGLE["l"]]])
+    np.testing.assert_allclose(table[1:, col[HIP_ANGLE["l"]]], traj[:, 0], atol=25 / 65535)
+    np.testing.assert_allclose(table[1:, col[HIP_ANGLE["r"]]], traj[:, 1] + 0.1, atol=25 / 65535)
+    np.testing.assert_allclose(table[1:, col[HIP_VELOCITY["r"]]], traj[:, 3], atol=100 / 4095)
     _check_sent_torque(r, lp)
     # the measured torque (the motors' reply) is the command of the tick before, quantised twice
     np.testing.assert_allclose(table[1:, col["hip_flexion_torque_l_Nm"]], _torque(lp)[:-1, 0], atol=2 * HALF_CODE_T)
@@ -153,7 +154,7 @@ def test_faults_fade_within_100ms_and_are_logged(rig, fault, reason, delay):
     if key:
         assert c[key] >= 1
     else:
-        assert c["error_codes"] == {"2:over_current": 1002 - FAULT_TICK}  # commands 600..1001 (close's last)
+        assert c["error_codes"] == {"2:over_current": 1001 - FAULT_TICK}  # commands 600..1000 (close's last)
 
 
 def test_late_reply_within_tolerance_is_counted_not_a_fault(rig):
@@ -200,10 +201,10 @@ def test_unwrap_across_the_position_limit(request):
     try:
         dev.open()
         got = []
+        assert dev.read() is None  # no command sent yet
         for _ in range(150):
-            fr = dev.read()
-            got.append(fr.values[0])
             dev.write(np.zeros(2))
+            got.append(dev.read().values[0])
         np.testing.assert_allclose(got, traj[:150, 0], atol=25 / 65535)
         assert dev.pop_fault() is None
     finally:
@@ -222,7 +223,8 @@ def test_imu_from_a_second_source_merged(rig, gait_trial):
     table = lp.recorder.table()
     col = lp.recorder.col
     want = gait_trial.matrix(imu_channels("pelvis"))[:600]
-    np.testing.assert_allclose(table[:, [col[c] for c in imu_channels("pelvis")]], want)
+    # the IMU is read every tick; tick 0 has no motor frame yet (no command sent before it)
+    np.testing.assert_allclose(table[1:, [col[c] for c in imu_channels("pelvis")]], want[1:])
     assert s["device"]["imu"]["samples"] == 600 and s["device"]["imu"]["stale_frames"] == 0
 
 

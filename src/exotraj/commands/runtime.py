@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--duration", type=float, default=None,
                    help="seconds to run; a replay loops over its trials until then (default: play once)")
     r.add_argument("--controller", default="mpc", help="mpc (default), mpc-ipopt or pd")
-    r.add_argument("--log", default=None, help="per-tick log, .parquet or .csv")
+    r.add_argument("--log", default=None, help="per-tick log, .parquet, .csv or .mcap (Foxglove, PlotJuggler)")
     r.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     r.add_argument("--latency", type=float, default=None,
                    help="virtual clock only: seconds each inference takes (default: the measured time)")
@@ -52,6 +52,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="run inference in a thread of this process (default: its own process on the real clock)")
     r.add_argument("--no-pin", action="store_true", help="do not pin the tick and inference threads to CPUs")
     r.add_argument("--accept-timeout", type=float, default=30.0, help="tcp: seconds to wait for the connection")
+    from exotraj.commands.hardware import add_run_arguments
+
+    add_run_arguments(r)  # --motors, --motor-model, --imu, --live, ...
     r.set_defaults(func=cmd_run)
 
     t = sub.add_parser("tcp-sim", help="stand-in microcontroller: stream a recorded trial to `exotraj run --device tcp:...`")
@@ -86,7 +89,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     predictor = _predictor(args.model, args.backend)
     timing = predictor.timing
     is_tcp = args.device.startswith("tcp:")
-    realtime = args.realtime or is_tcp
+    is_can = args.device.startswith("can:")
+    realtime = args.realtime or is_tcp or is_can
     safety = SafetyConfig(user_torque_nm=args.max_torque, rate_limit_nm_s=args.rate_limit,
                           fade_s=args.fade_ms / 1000.0, angle_jump_rad=args.jump_rad)
     cfg = RuntimeConfig(timing=timing, safety=safety, duration_s=args.duration, realtime=realtime,
@@ -96,8 +100,16 @@ def cmd_run(args: argparse.Namespace) -> int:
                         inference_process=not args.inference_in_thread)
     controller, cname = get_controller(args.controller, timing, None)
     kw = {"accept_timeout_s": args.accept_timeout} if is_tcp else {"max_duration_s": args.duration}
-    device = open_device(args.device, dataset=args.dataset, loop=args.duration is not None, **kw)
+    if is_can:
+        from exotraj.commands.hardware import make_can_device
+
+        device = make_can_device(args, predictor)
+    else:
+        device = open_device(args.device, dataset=args.dataset, loop=args.duration is not None, **kw)
     loop = RuntimeLoop(predictor, controller, device, cfg, controller_name=cname)
+    from exotraj.commands.hardware import start_live
+
+    live = start_live(args, loop)
     if not args.json:
         print(f"exotraj run: {args.device}, {'real time' if realtime else 'virtual clock'}, "
               f"controller {cname}, {args.duration or 'until the end'} s", file=sys.stderr)
@@ -107,6 +119,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         summary = loop.run()
     finally:
         signal.signal(signal.SIGTERM, old)
+        if live is not None:
+            summary_live = live.stop()
+    if live is not None:
+        summary["live"] = summary_live
     if args.json:
         print(json.dumps(summary, default=float))
     else:

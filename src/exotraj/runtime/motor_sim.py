@@ -7,7 +7,8 @@ code). In motor mode the torque is the MIT law ``Kp (p_des - p) + Kd (v_des - v)
 clamped to the model's range; outside it, zero. The joint moves
 
 - ``replay``: as a recorded trial's hip angle and velocity (``advance="command"``: one sample per
-  command, deterministic; ``"time"``: by wall time since motor mode was entered), or
+  command, deterministic; ``"time"``: by wall time since motor mode was entered), played forward
+  then backward so that the joint never jumps when the recording ends, or
 - ``plant``: as the leg model of Eq. 11 (inertia, damping, gravity of the MPC's config, no
   interaction torque) driven by the motor torque, one ``dt`` per command.
 
@@ -174,9 +175,11 @@ class MotorSimulator:
                 k = m.commands
             else:
                 k = int((time.monotonic() - m.t_enter) / self.dt)
-            row = self.traj[k % len(self.traj)]
+            n = len(self.traj)
+            j = k % (2 * n - 2)  # forward, then backward: the joint never jumps at the end
+            row = self.traj[j if j < n else 2 * n - 2 - j]
             m.p_raw = s * row[m.side]
-            m.v = s * row[2 + m.side]
+            m.v = s * row[2 + m.side] * (1.0 if j < n else -1.0)
         else:  # Eq. 11 explicit Euler in the hip frame, no interaction torque
             inertia, damping, gravity = (x[m.side] for x in self._plant)
             y, v, u = s * m.p_raw, s * m.v, s * m.tau

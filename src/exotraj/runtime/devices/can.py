@@ -366,9 +366,11 @@ class CanDevice:
             u.reset()
         self._faults.clear()
         self._fault_kinds.clear()
-        # One zero-torque command so that the first tick reads a reply, as every later one does.
-        self._send_all(ak.encode_command(self.lim))
-        self._pending[:] = 1
+        # No command until the first tick: the state replied now is stale by the time the loop
+        # starts (warm-up), so the first frame is the reply to the first tick's command.
+        self._drain()
+        self._pending[:] = 0
+        self._fresh[:] = False
         self._got[:] = 0
         self._t0 = time.monotonic()
 
@@ -448,10 +450,12 @@ class CanDevice:
         try:
             self._send_all(ak.encode_command(self.lim))
             self.closed_with.append("zero_torque")
+            self._got[:] = 0
             self._send_all(ak.EXIT_MOTOR_MODE)
             self.closed_with.append("exit_motor_mode")
-            time.sleep(0.002)
-            self._drain()
+            t_end = time.monotonic() + 0.1  # the motors confirm (a reply each); do not hang on it
+            while (self._got < 2).any() and time.monotonic() < t_end:
+                self._drain(0.01)
         finally:
             if self._own_bus and self._bus is not None:
                 self._bus.shutdown()
