@@ -161,3 +161,58 @@ def test_pattern_must_match_path(tmp_path):
     imap = load_map(write_map(tmp_path, SIMPLE))
     with pytest.raises(DataError, match=r"jog_2p00.csv: its path 'S07/jog_2p00.csv' does not match meta.pattern"):
         import_file(src / "S07" / "jog_2p00.csv", src, imap)
+
+
+def test_layout_match_alternatives_trailing_comma_and_row_rate(tmp_path):
+    src = tmp_path / "logs"
+    (src / "A").mkdir(parents=True)
+    n = 400
+    x = np.sin(np.arange(n) / 200.0 * 2 * np.pi)
+    # v1 files: headered, velocity only as "vel_raw"; v2 files: headerless with a trailing comma.
+    pd.DataFrame({"ang": x, "vel_raw": 2 * x}).to_csv(src / "A" / "v1_a.csv", index=False)
+    (src / "A" / "v2_b.txt").write_text("".join(f"{float(v)!r},{float(3 * v)!r},\n" for v in x))
+    body = '''
+[files]
+include = ["**/*.csv", "**/*.txt"]
+[meta]
+subject = {column = "who"}
+[[layouts]]
+name = "v1"
+match = ["**/v1_*"]
+time = {rate_hz = 200.0}
+[layouts.channels]
+hip_flexion_angle_l_rad = {column = "ang", unit = "rad"}
+hip_flexion_velocity_l_rad_s = {column = ["vel_filt", "vel_raw"], unit = "rad/s"}
+[[layouts]]
+name = "v2"
+header = false
+match = ["**/v2_*"]
+columns = ["ang", "vel"]
+time = {rate_hz = 100.0}
+[layouts.channels]
+hip_flexion_angle_l_rad = {column = "ang", unit = "rad"}
+hip_flexion_velocity_l_rad_s = {column = "vel", unit = "rad/s"}
+'''
+    imap = load_map(write_map(tmp_path, body))
+    # A subject column must exist in the file: v1_a.csv has none.
+    with pytest.raises(DataError, match=r"v1_a.csv: mapped column\(s\) absent .* 'who' \(the subject\)"):
+        import_file(src / "A" / "v1_a.csv", src, imap)
+    df = pd.read_csv(src / "A" / "v1_a.csv")
+    df["who"] = "P9"
+    df.to_csv(src / "A" / "v1_a.csv", index=False)
+    (t,), rep = import_file(src / "A" / "v1_a.csv", src, imap)
+    assert t.subject == "P9" and rep.layout == "v1" and rep.done.startswith("kept as recorded")
+    # Uniform rows at the target rate are kept bit for bit; the second column alternative is used.
+    assert np.array_equal(t.channels["hip_flexion_angle_l_rad"], x)
+    assert np.array_equal(t.channels["hip_flexion_velocity_l_rad_s"], 2 * x)
+    df["who"] = ["P9", "P8"] * (n // 2)
+    df.to_csv(src / "A" / "v1_a.csv", index=False)
+    with pytest.raises(DataError, match=r"column 'who' gives the subject and must hold one value per file"):
+        import_file(src / "A" / "v1_a.csv", src, imap)
+
+    body2 = body.replace('subject = {column = "who"}', 'subject = "{parent}"')
+    imap = load_map(write_map(tmp_path, body2, "m2.toml"))
+    (t,), rep = import_file(src / "A" / "v2_b.txt", src, imap)
+    # 100 Hz rows (no stamps) -> 200 Hz: every other grid sample is a source row.
+    assert rep.layout == "v2" and t.subject == "A" and t.name == "v2_b" and len(t) == 2 * n - 1
+    np.testing.assert_allclose(t.channels["hip_flexion_velocity_l_rad_s"][::2], 3 * x, rtol=0, atol=1e-15)
