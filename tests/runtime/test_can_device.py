@@ -124,7 +124,7 @@ def test_nominal_run_maps_angles_and_closes(rig, gait_trial):
 
 
 FAULTS = [
-    (SimFault("lost", FAULT_TICK, count=1, motor_id=1), "can_reply_lost", 1),
+    (SimFault("lost", FAULT_TICK, count=1, motor_id=1), "can_reply_lost", 6),  # behind for > 4 ticks
     (SimFault("late", FAULT_TICK, count=None, motor_id=2, delay=3), "can_reply_late", 2),
     (SimFault("error", FAULT_TICK, count=None, motor_id=1, code=2), "can_motor_error", 0),
     (SimFault("over_temperature", FAULT_TICK, count=None, motor_id=2, value=85.0), "can_over_temperature", 0),

@@ -10,8 +10,8 @@ channels too. ``close`` sends zero torque and exits motor mode (the loop calls i
 in its ``finally``, so on a crash too).
 
 Faults, reported through :meth:`CanDevice.pop_fault` to the safety layer (which fades torque to
-zero and logs the reason): a reply still missing after ``reply_timeout_ticks`` ticks (late),
-a reply that never came (lost: fewer replies than commands once replies resume), a non-zero
+zero and logs the reason): a motor silent for more than ``reply_timeout_ticks`` ticks (late),
+replies that stay behind the commands for more than ``lost_after_ticks`` ticks (lost), a non-zero
 error code, a temperature above ``temperature_limit_c``, and bus errors (error frames, a failed
 send or receive). While a reply is missing the tick gets no new frame (the loop holds the last
 sample). Replies are counted per motor against commands sent, since the MIT reply carries no
@@ -135,8 +135,11 @@ def parse_side_values(spec: str, what: str) -> dict[str, float]:
 class CanDeviceConfig:
     """The CAN device. ``limits``: overrides of the model's MIT ranges (:class:`ak_codec.MotorLimits`
     fields), checked. ``torque_limit_nm``: an extra clamp on the command below the code range
-    (the safety layer clamps first; this guards the wire). ``reply_timeout_ticks``: ticks a reply
-    may be missing (the last sample is held) before it is a fault. ``reply_wait_s``: how long
+    (the safety layer clamps first; this guards the wire). ``reply_timeout_ticks``: ticks a motor
+    may give no reply (the last sample is held) before it is a fault (late). ``lost_after_ticks``:
+    ticks the replies may stay behind the commands (late ones catch up) before the missing ones
+    count as lost, a fault. ``reply_grace_s``: a reply is not missing before this long after its
+    command (a tick that starts late may read right after the previous write). ``reply_wait_s``: how long
     ``read`` may wait for outstanding replies (0 on real time: the reply to the previous tick's
     command had a whole tick to arrive; > 0 makes virtual-clock tests with a threaded simulator
     deterministic)."""
@@ -151,6 +154,8 @@ class CanDeviceConfig:
     zero_on_start: bool = False
     temperature_limit_c: float = 70.0
     reply_timeout_ticks: int = 1
+    lost_after_ticks: int = 4
+    reply_grace_s: float = 0.001
     reply_wait_s: float = 0.0
     open_timeout_s: float = 2.0
     torque_limit_nm: float | None = None
@@ -167,10 +172,14 @@ class CanDeviceConfig:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ConfigError(f"can.{name} must be a finite number > 0, got {v!r}")
-        if not isinstance(self.reply_timeout_ticks, int) or self.reply_timeout_ticks < 0:
-            raise ConfigError(f"can.reply_timeout_ticks must be an integer >= 0, got {self.reply_timeout_ticks!r}")
-        if not math.isfinite(self.reply_wait_s) or self.reply_wait_s < 0:
-            raise ConfigError(f"can.reply_wait_s must be >= 0, got {self.reply_wait_s!r}")
+        for name in ("reply_timeout_ticks", "lost_after_ticks"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 0:
+                raise ConfigError(f"can.{name} must be an integer >= 0, got {v!r}")
+        for name in ("reply_wait_s", "reply_grace_s"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"can.{name} must be a finite number >= 0, got {v!r}")
         if self.torque_limit_nm is not None and not (math.isfinite(self.torque_limit_nm) and self.torque_limit_nm > 0):
             raise ConfigError(f"can.torque_limit_nm must be > 0, got {self.torque_limit_nm!r}")
 
@@ -245,7 +254,8 @@ class CanDevice:
         self._got = np.zeros(n, dtype=np.int64)
         self._pending = np.zeros(n, dtype=np.int64)
         self._missing = np.zeros(n, dtype=np.int64)
-        self._lost = np.zeros(n, dtype=np.int64)
+        self._behind = np.zeros(n, dtype=np.int64)
+        self._sent_at = 0.0
         self._values = np.zeros(len(self.channel_names))
         self._frame = SensorFrame(0, 0.0, self._values, self.channel_names)
         self._seq = 0
@@ -381,10 +391,13 @@ class CanDevice:
         got, pending = self._got, self._pending
         got[:] = 0
         self._drain()
+        # A reply is not late before reply_grace_s has passed since its command (a tick that
+        # starts late, right after the previous write, must not call it missing).
+        t_end = self._sent_at + self.cfg.reply_grace_s
         if self.cfg.reply_wait_s > 0:
-            t_end = time.monotonic() + self.cfg.reply_wait_s
-            while (got < pending).any() and time.monotonic() < t_end:
-                self._drain(max(0.0, t_end - time.monotonic()))
+            t_end = max(t_end, time.monotonic() + self.cfg.reply_wait_s)
+        while (got < pending).any() and time.monotonic() < t_end:
+            self._drain(max(0.0, t_end - time.monotonic()))
         for i in range(len(self.sides)):
             g, p = int(got[i]), int(pending[i])
             if g == 0:
@@ -397,15 +410,17 @@ class CanDevice:
                 continue
             if g > 1:
                 self.counts["late_replies"] += g - 1
-            if p > g:
-                self.counts["lost_replies"] += p - g
-                self._lost[i] += p - g
-                self._fault("can_reply_lost", i, f"{p - g} of {p} commands got no reply")
-            elif g > p and self._lost[i]:  # replies counted lost came after all (out of order): late
-                k = min(int(self._lost[i]), g - p)
-                self._lost[i] -= k
-                self.counts["lost_replies"] -= k
-            pending[i] = 0
+            pending[i] = max(0, p - g)
+            if pending[i]:  # replies behind the commands: late ones catch up, lost ones never do
+                self._behind[i] += 1
+                if self._behind[i] > self.cfg.lost_after_ticks:
+                    self.counts["lost_replies"] += int(pending[i])
+                    self._fault("can_reply_lost", i, f"{int(pending[i])} command(s) got no reply within "
+                                f"{self._behind[i] * 1e3 / self.sample_rate_hz:.0f} ms")
+                    pending[i] = 0
+                    self._behind[i] = 0
+            else:
+                self._behind[i] = 0
             self._missing[i] = 0
             self._fresh[i] = True
         frame = None
@@ -436,6 +451,7 @@ class CanDevice:
             msg.data[:] = ak.encode_command(self.lim, t=tau)
             if self._send(msg):
                 self._pending[i] += 1
+        self._sent_at = time.monotonic()
         self.write_us.add((time.perf_counter_ns() - t0) * 1e-3)
 
     def close(self) -> None:
