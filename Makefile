@@ -13,7 +13,7 @@ $(BIN)/python:
 # torch is pinned first so that pip takes the CPU build on disk and never resolves a newer one.
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -e '.[dev,can,live]'
 	touch $(STAMP)
 
 install: $(STAMP)
