@@ -145,11 +145,40 @@ def fit_one(name: str, P, split, prep_cfg, args, out_dir: Path | None, timing=No
                             **(overrides or {}))
     ex = {"preprocess": prep_cfg.to_dict(), "dataset": getattr(args, "dataset", None),
           "train_subjects": list(split.train_subjects), "split_seed": getattr(args, "split_seed", 0),
-          "test_subjects": sorted({P[s.trial].trial.subject for s in split.test.get("crosssub", [])})}
+          "test_subjects": sorted({P[s.trial].trial.subject for s in split.test.get("crosssub", [])}),
+          "split_segments": split_record(P, split)}
     ex.update(extra or {})
     summary = train_predictor(model, train_ws, val_ws, tcfg, out_dir, extra=ex, resume=resume,
                               progress=not getattr(args, "no_progress", False), log=log)
+    if model.is_flow and len(val_ws):
+        from exotraj.models.evaluate import calibrate_spread
+        from exotraj.models.registry import update_saved
+
+        cal = calibrate_spread(model, val_ws, k=8, max_windows=1000)
+        summary["spread_calibration"] = cal
+        if out_dir is not None:
+            update_saved(out_dir, model, {"spread_calibration": cal})
     return model, summary
+
+
+def split_record(P, split) -> dict:
+    """The split's segments by trial key, saved with the model and checked at evaluation."""
+    def rec(segs):
+        return [[P[s.trial].trial.key, int(s.start), int(s.stop)] for s in segs]
+
+    return {"train": rec(split.train), "val": rec(split.val), "indist": rec(split.test.get("indist", []))}
+
+
+def check_split(P, split, saved: dict | None, where: str) -> None:
+    """Refuse an InDist evaluation whose rebuilt split differs from the one the model trained on."""
+    if not saved:
+        return
+    now = split_record(P, split)
+    for part in ("train", "val", "indist"):
+        if sorted(map(tuple, now[part])) != sorted(map(tuple, saved.get(part, []))):
+            raise ExotrajError(f"{where}: the {part} segments rebuilt from the split seed differ from those saved "
+                               f"with the model (other data or another exotraj version?): InDist results would "
+                               f"score windows the model trained on; pass --subjects to evaluate on named subjects")
 
 
 def eval_sets(model, P, sets: dict, nfes: list[int], stride: int, k_unc: int = 0, max_windows=None,
@@ -213,6 +242,7 @@ def run_evaluate(run_dir, dataset, root, subjects, nfes, stride, k_unc=0, max_wi
             raise ConfigError(f"{run_dir}: no saved training subjects; pass --subjects")
         P, _ = load_prepared(dataset, root, subjects=train_subj + test_subj, preprocess=prep)
         split = make_split(P, train_subj, test_subj or None, SplitConfig(seed=extra.get("split_seed", 0)))
+        check_split(P, split, extra.get("split_segments"), str(run_dir))
         sets = dict(split.test)
         subjects = test_subj or train_subj
     nfes = nfes or [model.nfe]
@@ -221,7 +251,8 @@ def run_evaluate(run_dir, dataset, root, subjects, nfes, stride, k_unc=0, max_wi
     res = eval_sets(model, P, sets, nfes, stride, k_unc, max_windows)
     key, prim = _primary(res, nfes[0])
     out = {"model": model.name, "preset": model.preset, "run_dir": str(run_dir), "nfe": nfes[0], "nfes": nfes,
-           "subjects": list(subjects), "set": key, "ade": prim["ade"], "r2_paper": prim["r2_paper"],
+           "subjects": list(subjects), "set": key, "ade": prim["ade"], "ade_per_step": prim["ade_per_step"],
+           "r2_paper": prim["r2_paper"],
            "r2": prim["r2"], "latency_ms": res["latency_ms"][str(nfes[0])], "window_stride": stride,
            "latency_ms_by_nfe": res["latency_ms"], **{k: v for k, v in res.items() if k != "latency_ms"}}
     return model, out
@@ -247,7 +278,8 @@ def cmd_evaluate(args) -> int:
             g = u["groups"]["combined"]
             print(f"uncertainty ({k}, K={u['k']}): spread {g['mean_spread']:.4f}, Pearson(spread, error) "
                   f"{g['pearson_spread_error']:.3f}, Spearman {g['spearman_spread_error']:.3f}, "
-                  f"coverage(2 std) {g['coverage_2std']:.3f}")
+                  f"coverage(2 std) {g['coverage_2std']:.3f}; calibrated 50 % interval covers "
+                  f"{g['calibrated_coverage']['50']:.3f}, 95 % covers {g['calibrated_coverage']['95']:.3f}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(out, indent=1))

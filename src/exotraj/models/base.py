@@ -47,6 +47,8 @@ class Predictor(nn.Module):
                 raise ConfigError(f"normalizer.{key} has {v.shape[0]} values, expected {n} "
                                   f"({'features' if n == F else 'targets'})")
             self.register_buffer(key, torch.from_numpy(v.copy()))
+        # per-channel factor on the sampled spread, fitted on validation (evaluate.calibrate_spread)
+        self.register_buffer("spread_scale", torch.ones(4))
         anchored = getattr(config, "head", "absolute") == "anchored"
         self.anchor_head = AnchoredHead(self.feature_names, timing.obs_steps, timing.pred_steps,
                                  config.lin_lags) if anchored else None

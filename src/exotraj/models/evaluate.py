@@ -93,6 +93,34 @@ def _corr(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(stats.pearsonr(a, b)[0]), float(stats.spearmanr(a, b)[0])
 
 
+#: central intervals whose coverage is reported, and the normal quantile of each
+INTERVALS = {"50": 0.6744897501960817, "95": 1.959963984540054}
+
+
+def calibrate_spread(model: Predictor, ws: WindowSet, k: int = 8, nfe: int | None = None,
+                     max_windows: int = 2000, level: float = 0.95, seed: int = 0) -> dict:
+    """Fit the spread scale on (validation) windows: per channel, the factor ``c`` such that
+    ``mean +- z * c * std`` of K sampled trajectories covers ``level`` of the outcomes
+    (``c = quantile_level(|y - mean| / std) / z``). Stored in the model (``spread_scale``)."""
+    rows = np.arange(len(ws))
+    if len(rows) > max_windows:
+        rows = np.unique(np.linspace(0, len(ws) - 1, max_windows).round().astype(np.int64))
+    g = torch.Generator().manual_seed(seed)
+    old = model.spread_scale.clone()
+    model.spread_scale.fill_(1.0)
+    y, s = predict_rows(model, ws, rows, nfe=nfe, noise="sample", k=k, generator=g)
+    mean, std = s.mean(1), np.maximum(s.std(1), 1e-9)
+    ratio = np.abs(y - mean) / std
+    z = 1.959963984540054 if level == 0.95 else float(__import__("scipy.stats").stats.norm.ppf(0.5 + level / 2))
+    c = np.quantile(ratio.reshape(-1, 4), level, axis=0) / z
+    if not np.all(np.isfinite(c)):
+        model.spread_scale.copy_(old)
+        return {"available": False, "why": "non-finite spread"}
+    model.spread_scale.copy_(torch.from_numpy(c.astype(np.float32)))
+    return {"available": True, "level": level, "k": k, "nfe": nfe or model.nfe, "n_windows": int(len(rows)),
+            "spread_scale": c.tolist()}
+
+
 def uncertainty(model: Predictor, ws: WindowSet, k: int = 16, nfe: int | None = None, max_windows: int = 2000,
                 seed: int = 0) -> dict:
     """Spread of K sampled trajectories vs the actual error.
@@ -100,7 +128,9 @@ def uncertainty(model: Predictor, ws: WindowSet, k: int = 16, nfe: int | None = 
     Per window and channel group: spread = mean over steps of the 2-norm of the per-step standard
     deviation over the K samples; error = ADE of the sample mean. Reports Pearson and Spearman
     correlations across windows, the per-step mean spread and error (and their correlation over
-    the horizon), and the coverage of the true value by mean +- 2 std per element.
+    the horizon), the coverage of the true value by mean +- 2 std per element (raw spread), and
+    the coverage of the calibrated 50 % and 95 % intervals (``mean +- z * spread_scale * std``,
+    the scale fitted on the validation block by :func:`calibrate_spread`).
     """
     if not model.is_flow:
         return {"available": False, "why": f"{model.name} is deterministic"}
@@ -122,11 +152,15 @@ def uncertainty(model: Predictor, ws: WindowSet, k: int = 16, nfe: int | None = 
         pz, sz = _corr(sp, err_zero)
         ps, _ = _corr(spread_step.mean(0), err_step.mean(0))
         cover = float((np.abs(y[:, :, ch] - mean[:, :, ch]) <= 2 * std[:, :, ch]).mean())
+        sc = model.spread_scale.cpu().numpy()[ch]
+        cal = {q: float((np.abs(y[:, :, ch] - mean[:, :, ch]) <= zq * sc * std[:, :, ch]).mean())
+               for q, zq in INTERVALS.items()}
         out["groups"][gname] = {
             "mean_spread": float(sp.mean()), "ade_sample_mean": float(er.mean()), "ade_zero_noise": float(err_zero.mean()),
             "pearson_spread_error": pr, "spearman_spread_error": sr,
             "pearson_spread_error_zero_noise": pz, "spearman_spread_error_zero_noise": sz,
             "pearson_over_horizon": ps, "coverage_2std": cover,
+            "calibrated_coverage": cal, "spread_scale": sc.tolist(),
             "spread_per_step": spread_step.mean(0).round(5).tolist(),
             "error_per_step": err_step.mean(0).round(5).tolist(),
         }

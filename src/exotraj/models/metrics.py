@@ -60,6 +60,13 @@ def r2(y, y_hat, channels=GROUPS["combined"], horizon: int | None = None) -> flo
     return float(np.mean(r2_per_channel(y, y_hat, horizon)[list(channels)]))
 
 
+def ade_per_step(y, y_hat) -> dict[str, list[float]]:
+    """Mean over windows of the group's 2-norm error at each horizon step (step 1 first)."""
+    y, y_hat = _check(y, y_hat)
+    return {g: np.linalg.norm(y[:, :, list(ch)] - y_hat[:, :, list(ch)], axis=-1).mean(0).tolist()
+            for g, ch in GROUPS.items()}
+
+
 def horizons_for(pred_steps: int, horizons=HORIZONS) -> list[int]:
     hs = [h for h in horizons if h <= pred_steps]
     return hs or [pred_steps]
@@ -74,5 +81,6 @@ def all_metrics(y, y_hat, horizons=HORIZONS) -> dict:
         out[key] = {g: {str(h): fn(y, y_hat, ch, h) for h in hs} for g, ch in GROUPS.items()}
     per = {str(h): r2_per_channel(y, y_hat, h) for h in hs}
     out["r2_per_channel"] = {c: {h: float(per[h][j]) for h in per} for j, c in enumerate(TARGET_CHANNELS)}
+    out["ade_per_step"] = ade_per_step(y, y_hat)
     out["n_windows"] = int(y.shape[0])
     return out

@@ -163,7 +163,9 @@ def predictor_from_payload(payload: dict, where: str = "model") -> Predictor:
         cfg = CONFIGS[name].from_dict(conf)
         model = PREDICTORS[name](cfg, Timing.from_dict(payload["timing"]), tuple(payload["feature_names"]),
                                  Normalizer.from_dict(payload["normalizer"]))
-        model.load_state_dict(payload["state_dict"])
+        state = dict(payload["state_dict"])
+        state.setdefault("spread_scale", torch.ones(4))  # written before spread calibration existed
+        model.load_state_dict(state)
     except ExotrajError:
         raise
     except Exception as e:
@@ -177,3 +179,16 @@ def predictor_from_payload(payload: dict, where: str = "model") -> Predictor:
 def load_predictor(run_dir: str | Path) -> Predictor:
     """Rebuild the predictor saved in ``run_dir/model.pt`` (eval mode)."""
     return predictor_from_payload(read_payload(run_dir), str(run_dir))
+
+
+def update_saved(run_dir: str | Path, model: Predictor, extra_updates: dict) -> Path:
+    """Rewrite ``run_dir/model.pt`` with ``model``'s current weights and buffers and more
+    ``extra`` entries, keeping the rest of the payload (training state, pre-processing)."""
+    payload = read_payload(run_dir)
+    payload["state_dict"] = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    payload["extra"] = dict(payload.get("extra") or {}, **extra_updates)
+    path = Path(run_dir) / "model.pt"
+    tmp = Path(run_dir) / "model.pt.tmp"
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+    return path

@@ -32,6 +32,10 @@ class ExtrapolatingPredictor:
         self.raise_at, self.nan_at = raise_at, nan_at
         self.calls = 0
         self.simulated_latency_s = None
+        # a stand-in has no training recipe of its own: it reads the default pre-processing
+        from exotraj.data.preprocess import PreprocessConfig
+
+        self.preprocess = PreprocessConfig(features=self.feature_names)
         f = self.feature_names
         try:
             self._ia = [f.index(HIP_ANGLE["l"]), f.index(HIP_ANGLE["r"])]

@@ -94,18 +94,22 @@ def make_inference_backend(model_path_or_run_dir, backend: str = "auto") -> Pred
 
 
 def preprocess_of(predictor) -> PreprocessConfig:
-    """The predictor's pre-processing (from the checkpoint), or the default."""
+    """The predictor's pre-processing, saved with it (checkpoint or ONNX metadata).
+
+    A model without its recipe is refused: defaults would silently feed it other inputs
+    (another calibration, filter or feature order) than it was trained on.
+    """
     cand = getattr(predictor, "preprocess", None)
     if cand is None:
         extra = getattr(predictor, "extra", None) or {}
         cand = extra.get("preprocess") if isinstance(extra, dict) else None
-    if cand is None:
-        return PreprocessConfig()
     if isinstance(cand, PreprocessConfig):
         return cand
     if isinstance(cand, dict):
         return PreprocessConfig.from_dict(cand)
-    return PreprocessConfig()
+    where = getattr(predictor, "exotraj_source", None) or getattr(predictor, "name", "the model")
+    raise ExotrajError(f"{where}: no pre-processing recipe saved with the model (features, calibration, "
+                       f"filters); re-train or re-export it with `exotraj train` / `exotraj export`")
 
 
 def set_torch_threads(n: int | None) -> None:
