@@ -120,8 +120,9 @@ def test_mpc_and_pd_run_coupled_and_metrics_are_finite():
 
 
 def test_model_predictor_sees_simulated_hips_and_recorded_imu():
+    """A trained model in the loop reads the device's frames: hips simulated, IMU recorded."""
     from exotraj.data.channels import FEATURE_PRESETS
-    from exotraj.evaluation.cosim import model_predictor
+    from exotraj.evaluation.cosim import trial_from_recording
 
     names = FEATURE_PRESETS["kang-1imu"]  # hip angles, hip velocities, 6 pelvis IMU channels
     seen = []
@@ -129,18 +130,114 @@ def test_model_predictor_sees_simulated_hips_and_recorded_imu():
     class Fake:
         feature_names = names
         timing = TIMING
+        needs_warmup = False
 
-        def predict(self, obs):
-            seen.append(obs.copy())
+        def __init__(self):
+            from exotraj.data.preprocess import PreprocessConfig
+
+            self.preprocess = PreprocessConfig(calibrate=False)  # the bare recording is calibrated
+
+        def predict(self, obs, nfe=None, noise="zero"):
+            seen.append(np.array(obs))
             last = obs[0, -1]
             return np.repeat(np.r_[last[:2], last[2:4]][None, None], TIMING.pred_steps, axis=1)
 
     rec = gait(1.5)  # 300 ticks > T_o = 250
-    feats = np.tile(np.arange(len(names), dtype=np.float32) + 100.0, (len(rec), 1))
-    r = simulate(rec, "pd", TIMING, CosimConfig(plant="interaction", seed=1),
-                 predictor=model_predictor(Fake(), feats, names), predictor_name="model")
+    tr = trial_from_recording(rec, TIMING)
+    for j, c in enumerate(names[4:]):
+        tr.channels[c] = np.full(len(rec), 3.0 + j)  # marked values, within the sensors' ranges
+    r = simulate(rec, "pd", TIMING, CosimConfig(plant="interaction", seed=1, velocity_noise_model="gaussian"),
+                 predictor=Fake(), predictor_name="model", trial=tr)
     assert r.predictor == "model" and seen
     obs = seen[-1][0]
     assert obs.shape == (TIMING.obs_steps, len(names))
-    np.testing.assert_array_equal(obs[:, 4:], feats[: TIMING.obs_steps, 4:])  # IMU from the recording
-    assert np.all(np.abs(obs[-1, :4]) < 50)  # hips from the simulated sensors, not the recording's 100+
+    np.testing.assert_array_equal(obs[:, 4:], np.tile(3.0 + np.arange(6), (TIMING.obs_steps, 1)))
+    k = len(seen) - 1  # hips from the simulated sensors (angle + noise), not the recording
+    assert np.abs(obs[:, :2] - rec[:TIMING.obs_steps + 5 * k, :2][-TIMING.obs_steps:]).max() < 0.1
+
+
+# ---------------------------------------------------------------------------- the device
+
+
+@pytest.mark.parametrize("plant", ["rigid", "interaction"])
+def test_device_in_the_loop_matches_the_stand_alone_cosim_without_torque(plant):
+    """Zero exoskeleton torque through the loop: the device reproduces the stand-alone
+    co-simulation, and the human tracks the recording within 0.01 rad."""
+    from exotraj.evaluation.cosim import simulate_reference_zero
+
+    rec = gait(4.0)
+    cfg = CosimConfig(plant=plant)
+    r = simulate(rec, "zero", TIMING, cfg)
+    ref = simulate_reference_zero(rec, TIMING, cfg)
+    assert len(r.state) == len(rec)
+    np.testing.assert_allclose(r.state, ref, atol=1e-12)
+    assert np.abs(r.state[:, :2] - rec[:, :2]).max() < 0.01
+
+
+def test_device_conserves_energy_without_human_or_exo_torque():
+    from exotraj.evaluation.cosim import trial_from_recording
+    from exotraj.runtime.devices.cosim import CosimDevice, HumanConfig
+
+    rec = gait(3.0)
+    rec[0] = [0.5, -0.3, 0.0, 2.0]  # the initial state; the human is off, so the rest is unused
+    cfg = CosimConfig(plant="rigid", human=HumanConfig(enabled=False), velocity_noise_model="gaussian")
+    dev = CosimDevice(trial_from_recording(rec, TIMING), rec, (0.0, 0.0), cfg, dt=TIMING.dt)
+    while not dev.finished:
+        dev.read()
+        dev.write(np.zeros(2))
+    p = dev.plant
+    e = p.energy(dev.state[:, :2], dev.state[:, 2:])
+    assert np.max(np.abs(e - e[0]) / e[0]) < 1e-5
+    assert np.all(dev.u_human == 0)
+
+
+def test_device_reports_raw_angles_with_offset_and_recorded_velocity_error():
+    from exotraj.evaluation.cosim import trial_from_recording
+    from exotraj.runtime.devices.cosim import CosimDevice
+
+    rec = gait(1.0)
+    tr = trial_from_recording(rec, TIMING)
+    tr.channels["hip_flexion_velocity_l_rad_s"] = rec[:, 2] + 0.25  # a device error of +0.25 rad/s
+    dev = CosimDevice(tr, rec, (0.1, -0.2), CosimConfig(angle_noise=0.0), dt=TIMING.dt)
+    fr = dev.read()
+    assert fr.get("hip_flexion_angle_l_rad") == pytest.approx(rec[0, 0] + 0.1)
+    assert fr.get("hip_flexion_angle_r_rad") == pytest.approx(rec[0, 1] - 0.2)
+    assert fr.get("hip_flexion_velocity_l_rad_s") == pytest.approx(rec[0, 2] + 0.25)
+    assert fr.get("hip_flexion_velocity_r_rad_s") == pytest.approx(rec[0, 3])
+
+
+def test_one_scheduler_for_the_loop_control_eval_and_cosim():
+    """The same recording and predictor: the age of the reference at every tick is the same in
+    `exotraj run` (replay device), control-eval's loop inputs and the co-simulation device."""
+    from exotraj.data.preprocess import PreprocessConfig, prepare_trial
+    from exotraj.evaluation.loop_references import loop_inputs
+    from exotraj.runtime.config import RuntimeConfig
+    from exotraj.runtime.controllers import get_controller
+    from exotraj.runtime.devices.cosim import CosimDevice
+    from exotraj.runtime.devices.replay import ReplayDevice
+    from exotraj.runtime.fakes import ExtrapolatingPredictor, synthetic_gait_trial
+    from exotraj.runtime.loop import RuntimeLoop
+
+    tr = synthetic_gait_trial(duration_s=5.0)
+    cfg = RuntimeConfig(timing=TIMING, inference_latency_s=TIMING.latency_steps * TIMING.dt)
+    ages = {}
+    lp = RuntimeLoop(ExtrapolatingPredictor(TIMING), get_controller("pd", TIMING)[0],
+                     ReplayDevice([tr], loop=False), cfg)
+    lp.run()
+    t = lp.recorder.table()
+    ages["run"] = t[:, lp.recorder.col["pred_age"]]
+    prep = prepare_trial(tr, PreprocessConfig())
+    dev = CosimDevice(tr, prep.targets, [prep.offsets["hip_flexion_angle_l_rad"], prep.offsets["hip_flexion_angle_r_rad"]],
+                      CosimConfig(plant="interaction"), dt=TIMING.dt)
+    lc = RuntimeLoop(ExtrapolatingPredictor(TIMING), get_controller("pd", TIMING)[0], dev, cfg)
+    lc.run()
+    ages["cosim"] = lc.recorder.table()[:, lc.recorder.col["pred_age"]]
+    li = loop_inputs(tr, ExtrapolatingPredictor(TIMING), TIMING)
+    ages["control-eval"] = np.full(len(ages["run"]), np.nan)
+    ages["control-eval"][li.ticks] = li.ages
+    used = np.isfinite(ages["run"])
+    assert used.sum() > 500
+    for k in ("cosim", "control-eval"):
+        np.testing.assert_array_equal(np.isfinite(ages[k]), used, err_msg=k)
+        np.testing.assert_array_equal(ages[k][used], ages["run"][used], err_msg=k)
+    assert set(np.unique(ages["run"][used])) == set(range(1, TIMING.steps_per_prediction + 1))

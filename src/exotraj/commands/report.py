@@ -25,12 +25,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     o.add_argument("--md", default=None, metavar="OUT", help="write the Markdown tables to a file")
     o.set_defaults(func=cmd_outcomes)
 
-    c = sub.add_parser("cosim", help="human-exoskeleton co-simulation on recordings: MPC vs PD vs zero torque "
+    c = sub.add_parser("cosim", help="human-exoskeleton co-simulation on recordings through the run-time loop "
+                                     "(--device cosim:PATH per controller and plant): MPC vs PD vs zero torque "
                                      "(tracking, torque jerk, zero-crossing oscillation, human effort)")
     add_dataset_args(c, default="hipexo-kang")
     c.add_argument("--trials-per-subject", type=int, default=2, help="zero-torque (ZI) trials per subject (default 2)")
     c.add_argument("--max-s", type=float, default=None, help="simulate only the first seconds of each trial")
     c.add_argument("--predictor", default=None, metavar="RUN_DIR", help="a trained model run dir: adds predictor 'model'")
+    c.add_argument("--backend", default="auto", help="inference backend for --predictor (default auto: ONNX Runtime "
+                   "when installed, else torch)")
     c.add_argument("--predictors", default="oracle,cv",
                    help="reference sources: oracle (recorded future + noise), cv (constant velocity of the "
                         "simulated sensors), model (needs --predictor) (default oracle,cv; +model with --predictor)")
@@ -278,13 +281,11 @@ def cmd_cosim(args: argparse.Namespace) -> int:
         raise ConfigError(f"--trials-per-subject must be >= 1, got {args.trials_per_subject}")
     model, pre, timing = None, None, Timing()
     if args.predictor:
-        from exotraj.data.preprocess import PreprocessConfig
-        from exotraj.models.registry import load_predictor, read_payload
+        from exotraj.runtime.inference import make_inference_backend, preprocess_of
 
-        model = load_predictor(args.predictor)
+        model = make_inference_backend(args.predictor, args.backend)  # the loop's predictor
         timing = model.timing
-        p = read_payload(args.predictor).get("preprocess")
-        pre = PreprocessConfig.from_dict(p) if p else PreprocessConfig(features=tuple(model.feature_names))
+        pre = preprocess_of(model)
         if "model" not in predictors:
             predictors.append("model")
     elif "model" in predictors:
@@ -320,8 +321,12 @@ def cosim_markdown(meta: dict, table: str) -> str:
     return (f"# Co-simulation: MPC vs PD vs zero torque\n\n```\n{meta['command']}\n```\n\n"
             f"Trials ({len(meta['trials'])}): {', '.join(meta['trials'])}. Human: delay "
             f"{meta['config']['human']['delay_s'] * 1e3:.0f} ms, bandwidth {meta['config']['human']['cutoff_hz']:g} Hz; "
-            f"{gains}. Sensor noise {meta['config']['angle_noise']} rad / {meta['config']['velocity_noise']} rad/s. "
-            "Mean over trials.\n\n" + table)
+            f"{gains}. Sensors: angle + N(0, {meta['config']['angle_noise']} rad); velocity "
+            + ("+ the recording's own device error (device channel minus the zero-phase label)"
+               if meta['config'].get('velocity_noise_model') == 'recorded'
+               else f"+ N(0, {meta['config']['velocity_noise']} rad/s)")
+            + ". Every run is the run-time loop (scheduler, safety layer, bounded-work MPC) with the "
+            "co-simulation device; inference latency i ticks. Mean over trials.\n\n" + table)
 
 
 def plot_cosim(results: list, path: str) -> None:

@@ -25,7 +25,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--backend", default="auto", choices=("auto", "onnx", "torch"),
                    help="inference backend (default auto: ONNX Runtime when installed, the run's model exported "
                         "once and cached beside the checkpoint after a parity check; else torch)")
-    r.add_argument("--device", required=True, help="replay:PATH (a trial file or folder) or tcp:HOST:PORT")
+    r.add_argument("--device", required=True, help="replay:PATH (a trial file or folder), tcp:HOST:PORT, or "
+                   "cosim:PATH (a simulated wearer and exoskeleton driven by the recording: the plant in the loop)")
+    r.add_argument("--plant", default="interaction", choices=("rigid", "interaction"),
+                   help="cosim: the simulated plant (default interaction: the wearer's limb load)")
     r.add_argument("--dataset", default=None, help="dataset reader for replay:PATH when the path cannot tell")
     r.add_argument("--realtime", action="store_true",
                    help="pace ticks on the monotonic clock (default for tcp); else virtual time, as fast as possible")
@@ -100,6 +103,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                         inference_process=not args.inference_in_thread)
     controller, cname = get_controller(args.controller, timing, None)
     kw = {"accept_timeout_s": args.accept_timeout} if is_tcp else {"max_duration_s": args.duration}
+    if args.device.startswith("cosim:"):
+        kw["plant"] = args.plant
     if is_can:
         from exotraj.commands.hardware import make_can_device
 

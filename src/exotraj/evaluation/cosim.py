@@ -1,51 +1,22 @@
-"""Human-exoskeleton co-simulation (issue 7 item 3; the paper has none).
+"""Human-exoskeleton co-simulation through the run-time loop (the paper has none).
 
-Each hip is the paper's rigid-body model (Eq. 11, parameters from
-:class:`exotraj.control.config.MPCConfig`) driven by the exoskeleton torque AND a simulated
-human torque::
+The plant, the simulated human and the sensors are a device of the runtime
+(:class:`exotraj.runtime.devices.cosim.CosimDevice`, also ``exotraj run --device cosim:PATH``):
+here every run is :class:`exotraj.runtime.loop.RuntimeLoop` itself on the virtual clock (the same
+observation buffer, prediction scheduler, safety layer and controller as on hardware), closing
+the loop through the simulated wearer. Inference takes ``i`` ticks (latency_steps), as the
+schedule assumes.
 
-    M y'' + C y' + G sin(y) + T_load(y, y') = u_exo + u_human
-
-Plants (:class:`PlantConfig`):
-
-- ``rigid``: ``T_load = 0``: exactly the paper's rigid body (the exoskeleton link; M = 0.0156,
-  G = 0.879). The wearer's own limb load is absent, so the human needs < 1 N m to move it and
-  any assistance beyond that is torque the human must resist.
-- ``interaction``: ``T_load = T0 + K0 y + K1 y'`` on the ACTUAL state: the paper's Eq. 13
-  interaction torque (which its MPC uses on the reference) read as the wearer's limb load, a
-  viscous 4 N m s/rad. The torque the MPC is designed to supply is then work the human would
-  otherwise do.
-
-Human (:class:`HumanConfig`): it wants the recorded trajectory ``y_rec``. Its torque is an
-inverse-dynamics feedforward of the recording (its learned motor program, through the same
-plant) plus a feedback on its own proprioception (true state, no sensor noise) delayed by
-``delay_s`` and low-passed (first order, ``cutoff_hz``), plus the muscles' intrinsic damping
-(no neural delay) ``B_i``::
-
-    u_human = ID(y_rec) + LPF( Kp (y_rec - y) + Kd (y_rec' - y') )(t - delay) + B_i (y_rec' - y')
-
-With ``kp``/``kd`` left ``None`` they are set from the plant: ``Kp = M w_c^2 + B w_c + K``
-(an upper bound of the plant's impedance at the feedback crossover ``w_c = 2 pi crossover_hz``)
-and ``Kd = kd_ratio Kp / w_c``, and ``B_i`` brings the plant to critical damping (0 on ``interaction``, whose
-load is already overdamped); this keeps the delayed loop stable on both plants and makes the
-zero-exo case track the recording (tested).
-
-Exoskeleton: sees the simulated sensors (state + Gaussian noise: ``angle_noise`` rad,
-``velocity_noise`` rad/s). A predictor produces a trajectory every ``L - N`` ticks from the
-latest observation; it is ready ``i`` ticks later (paper Fig. 3) and the controller gets the
-reference rows from "now" on. The controller is ``exotraj.control.controller.make_controller``
-("mpc", "pd") or ``zero``. Predictors here:
+Predictors (the loop's ``predict(obs)``):
 
 - ``oracle``: the recorded future plus Gaussian noise (``oracle_angle_noise``,
   ``oracle_velocity_noise`` per step, fresh per prediction), independent of the simulated state;
-- ``cv``: constant-velocity extrapolation of the (noisy) simulated sensors: perception coupled to
-  the simulated state;
-- a trained model (:func:`model_predictor`): the hip angle / velocity features come from the
-  simulated sensors, the others (IMU) from the recording.
+- ``cv``: constant-velocity extrapolation of the last observed (simulated, noisy) hip state;
+- ``model``: a trained predictor (:func:`exotraj.runtime.inference.make_inference_backend`) on
+  the device's frames: simulated hip channels, the recording's IMU.
 
-Integration: ``substeps`` Stoermer-Verlet steps per control tick (torques held over the tick),
-damping implicit; with ``C = 0`` and no load it is symplectic (pendulum energy conserved up to
-O(h^2), tested).
+Controllers: ``zero`` (no assistance: the human-effort reference), ``pd`` and ``mpc`` from
+:func:`exotraj.runtime.controllers.get_controller` (the loop's bounded-work MPC).
 
 Metrics per run (:func:`run_metrics`): angle tracking RMSE vs the recording; exoskeleton torque
 smoothness ``S_rms`` (third difference, SPEC section 5); torque zero crossings per gait cycle
@@ -56,229 +27,102 @@ and its saving vs the zero-torque run.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field, replace
-from typing import Protocol
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from exotraj.control.config import MPCConfig, PDConfig
 from exotraj.control.metrics import cycle_metrics, segment_gait_cycles, smoothness_rms
+from exotraj.data.channels import HIP_ANGLE, HIP_VELOCITY, imu_channels
 from exotraj.errors import ConfigError
+from exotraj.runtime.devices.cosim import (PLANTS, CosimConfig, CosimDevice, HumanConfig, PlantConfig,  # noqa: F401
+                                           inverse_dynamics, verlet_tick)
 from exotraj.timing import Timing
 
 CONTROLLERS = ("zero", "pd", "mpc")
-PLANTS = ("rigid", "interaction")
-
-
-# ---------------------------------------------------------------------------- configuration
-
-
-@dataclass(frozen=True)
-class PlantConfig:
-    """One hip: ``M y'' + C y' + G sin y + T_load = u_exo + u_human`` (per joint, both hips alike)."""
-
-    inertia: float  # M, kg m^2
-    damping: float  # C, N m s/rad
-    gravity: float  # G, N m
-    load_T0: float = 0.0  # T_load = load_T0 + load_K0 y + load_K1 y'
-    load_K0: float = 0.0
-    load_K1: float = 0.0
-    name: str = "custom"
-
-    def __post_init__(self) -> None:
-        if not (self.inertia > 0):
-            raise ConfigError(f"plant.inertia must be > 0, got {self.inertia!r}")
-        for k in ("damping", "gravity", "load_T0", "load_K0", "load_K1"):
-            if not math.isfinite(getattr(self, k)):
-                raise ConfigError(f"plant.{k} must be finite, got {getattr(self, k)!r}")
-
-    @classmethod
-    def preset(cls, name: str, mpc: MPCConfig | None = None) -> "PlantConfig":
-        m = mpc or MPCConfig()
-        base = dict(inertia=m.inertia, damping=m.damping, gravity=m.gravity)
-        if name == "rigid":
-            return cls(**base, name=name)
-        if name == "interaction":
-            return cls(**base, load_T0=m.T0, load_K0=m.K0, load_K1=m.K1, name=name)
-        raise ConfigError(f"unknown plant {name!r}; known: {', '.join(PLANTS)}")
-
-    @property
-    def viscous(self) -> float:
-        return self.damping + self.load_K1
-
-    @property
-    def stiffness(self) -> float:
-        return self.gravity + self.load_K0
-
-    def impedance(self, w: float) -> float:
-        """|M (jw)^2 + B jw + K| of the linearised plant."""
-        return abs(complex(self.stiffness - self.inertia * w * w, self.viscous * w))
-
-    def accel(self, y, v, u):
-        return (u - self.damping * v - self.gravity * np.sin(y) - self.load_T0 - self.load_K0 * y
-                - self.load_K1 * v) / self.inertia
-
-    def energy(self, y, v):
-        """Kinetic + gravity potential (conserved for C = 0, no load, no torque)."""
-        return 0.5 * self.inertia * np.asarray(v) ** 2 + self.gravity * (1.0 - np.cos(y))
-
-
-@dataclass(frozen=True)
-class HumanConfig:
-    delay_s: float = 0.04
-    cutoff_hz: float = 4.0
-    crossover_hz: float = 1.5
-    kd_ratio: float = 0.5
-    kp: float | None = None
-    kd: float | None = None
-    intrinsic_damping_ratio: float = 1.0
-    intrinsic_damping: float | None = None
-    feedforward: bool = True
-
-    def __post_init__(self) -> None:
-        if not (self.delay_s >= 0):
-            raise ConfigError(f"human.delay_s must be >= 0, got {self.delay_s!r}")
-        for k in ("cutoff_hz", "crossover_hz"):
-            if not (getattr(self, k) > 0):
-                raise ConfigError(f"human.{k} must be > 0 Hz, got {getattr(self, k)!r}")
-
-    def gains(self, plant: PlantConfig) -> tuple[float, float]:
-        """Delayed feedback gains (Kp, Kd): by default ``Kp = M w_c^2 + B w_c + K`` at the crossover
-        ``w_c`` (an upper bound of the plant's impedance there), ``Kd = kd_ratio Kp / w_c``."""
-        wc = 2 * math.pi * self.crossover_hz
-        kp = self.kp if self.kp is not None else plant.inertia * wc * wc + plant.viscous * wc + plant.stiffness
-        kd = self.kd if self.kd is not None else self.kd_ratio * kp / wc
-        return float(kp), float(kd)
-
-    def intrinsic(self, plant: PlantConfig) -> float:
-        """Muscle intrinsic damping (no neural delay, N m s/rad) on the velocity error: by default
-        what brings the plant with it to ``intrinsic_damping_ratio`` times critical damping."""
-        if self.intrinsic_damping is not None:
-            return float(self.intrinsic_damping)
-        crit = 2.0 * math.sqrt(plant.inertia * max(plant.stiffness, 0.0))
-        return max(0.0, self.intrinsic_damping_ratio * crit - plant.viscous)
-
-
-@dataclass(frozen=True)
-class CosimConfig:
-    plant: str = "rigid"
-    human: HumanConfig = field(default_factory=HumanConfig)
-    angle_noise: float = 0.002  # rad, exo sensors
-    velocity_noise: float = 0.3  # rad/s (device velocity noise ~0.4 rad/s RMS, datasets/README)
-    oracle_angle_noise: float = 0.02  # rad per predicted step
-    oracle_velocity_noise: float = 0.2  # rad/s per predicted step
-    substeps: int = 10
-    seed: int = 0
-    hf_cutoff_hz: float = 8.0
-
-    def __post_init__(self) -> None:
-        if self.plant not in PLANTS:
-            raise ConfigError(f"unknown plant {self.plant!r}; known: {', '.join(PLANTS)}")
-        if not isinstance(self.substeps, int) or self.substeps < 1:
-            raise ConfigError(f"cosim.substeps must be a positive integer, got {self.substeps!r}")
-        for k in ("angle_noise", "velocity_noise", "oracle_angle_noise", "oracle_velocity_noise"):
-            if not (getattr(self, k) >= 0):
-                raise ConfigError(f"cosim.{k} must be >= 0, got {getattr(self, k)!r}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-
-# ---------------------------------------------------------------------------- integrator
-
-
-def verlet_tick(plant: PlantConfig, y: np.ndarray, v: np.ndarray, u: np.ndarray, dt: float, substeps: int):
-    """Advance (y, v) by one tick of ``dt`` under constant torque ``u``: kick-drift-kick with the
-    viscous part implicit (exactly Stoermer-Verlet, symplectic, when it is zero)."""
-    h = dt / substeps
-    c = 0.5 * h * plant.viscous / plant.inertia
-    f = lambda yy: (u - plant.gravity * np.sin(yy) - plant.load_T0 - plant.load_K0 * yy) / plant.inertia  # noqa: E731
-    a = f(y)
-    for _ in range(substeps):
-        v = (v + 0.5 * h * a) / (1.0 + c)  # half kick, damping on the new velocity
-        y = y + h * v  # drift
-        a = f(y)
-        v = (v + 0.5 * h * a) / (1.0 + c)  # half kick
-    return y, v
 
 
 # ---------------------------------------------------------------------------- predictors
 
 
-class Predictor(Protocol):
-    def __call__(self, tick: int, sensed: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Trajectory (T_p, 4) for ticks tick+1 .. tick+T_p; ``sensed`` = sensor history (tick+1, 4)."""
+def _default_preprocess():
+    from exotraj.data.preprocess import PreprocessConfig
+
+    return PreprocessConfig()
 
 
-def oracle_predictor(recording: np.ndarray, timing: Timing, angle_noise: float, velocity_noise: float) -> Predictor:
-    T, Tp = len(recording), timing.pred_steps
-    sd = np.array([angle_noise, angle_noise, velocity_noise, velocity_noise])
+class OraclePredictor:
+    """The recorded future of the device's current tick plus fresh Gaussian noise per prediction.
 
-    def predict(tick, sensed, rng):
-        idx = np.minimum(np.arange(tick + 1, tick + 1 + Tp), T - 1)
-        return recording[idx] + rng.standard_normal((Tp, 4)) * sd
+    The loop calls ``predict`` in the tick that requests it (virtual clock), so the base tick is
+    the device's last read."""
 
-    return predict
+    needs_warmup = False
 
+    def __init__(self, device: CosimDevice, timing: Timing, feature_names, angle_noise: float,
+                 velocity_noise: float, seed: int = 0, preprocess=None) -> None:
+        self.device, self.timing = device, timing
+        self.feature_names = tuple(feature_names)
+        self.sd = np.array([angle_noise, angle_noise, velocity_noise, velocity_noise])
+        self.rng = np.random.default_rng([seed, 1])
+        self.preprocess = preprocess or _default_preprocess()
 
-def cv_predictor(timing: Timing) -> Predictor:
-    """Constant-velocity extrapolation of the latest sensed state."""
-    k = np.arange(1, timing.pred_steps + 1)[:, None] * timing.dt
-
-    def predict(tick, sensed, rng):
-        s = sensed[tick]
-        return np.concatenate([s[:2] + k * s[2:], np.repeat(s[None, 2:], len(k), axis=0)], axis=1)
-
-    return predict
-
-
-def model_predictor(model, features: np.ndarray, feature_names: tuple[str, ...] | list[str]) -> Predictor:
-    """A trained predictor (``predict(obs [B, T_o, F]) -> [B, T_p, 4]``) fed with the simulated
-    hip angles / velocities and the recording's other features (``features``: (T, F), the
-    prepared trial's inputs in ``feature_names`` order)."""
-    from exotraj.data.channels import HIP_ANGLE, HIP_VELOCITY
-
-    names = list(feature_names)
-    if list(model.feature_names) != names:
-        raise ConfigError(f"model features {list(model.feature_names)} differ from the trial's {names}")
-    sim_cols = {names.index(c): j for j, c in enumerate((HIP_ANGLE["l"], HIP_ANGLE["r"],
-                                                         HIP_VELOCITY["l"], HIP_VELOCITY["r"])) if c in names}
-    To = model.timing.obs_steps
-
-    def predict(tick, sensed, rng):
-        lo = tick + 1 - To
-        idx = np.clip(np.arange(lo, tick + 1), 0, None)
-        obs = features[idx].astype(np.float32).copy()
-        for col, j in sim_cols.items():
-            obs[:, col] = sensed[idx, j]
-        return np.asarray(model.predict(obs[None]))[0]
-
-    return predict
+    def predict(self, obs, nfe=None, noise="zero") -> np.ndarray:
+        rec, Tp = self.device.rec, self.timing.pred_steps
+        base = self.device.last_read_index
+        idx = np.minimum(np.arange(base + 1, base + 1 + Tp), len(rec) - 1)
+        return (rec[idx] + self.rng.standard_normal((Tp, 4)) * self.sd)[None]
 
 
-# ---------------------------------------------------------------------------- controllers
+class CVPredictor:
+    """Constant-velocity extrapolation of the window's last hip angles and velocities."""
+
+    needs_warmup = False
+
+    def __init__(self, timing: Timing, feature_names, preprocess=None) -> None:
+        self.timing = timing
+        self.feature_names = f = tuple(feature_names)
+        try:
+            self._ia = [f.index(HIP_ANGLE["l"]), f.index(HIP_ANGLE["r"])]
+            self._iv = [f.index(HIP_VELOCITY["l"]), f.index(HIP_VELOCITY["r"])]
+        except ValueError:
+            raise ConfigError("the cv predictor needs hip angles and velocities among the features") from None
+        self._k = np.arange(1, timing.pred_steps + 1)[:, None] * timing.dt
+        self.preprocess = preprocess or _default_preprocess()
+
+    def predict(self, obs, nfe=None, noise="zero") -> np.ndarray:
+        last = np.asarray(obs, dtype=float)[:, -1]
+        a, v = last[:, self._ia], last[:, self._iv]
+        out = np.empty((len(last), self.timing.pred_steps, 4))
+        out[:, :, :2] = a[:, None] + self._k[None] * v[:, None]
+        out[:, :, 2:] = v[:, None]
+        return out
 
 
-def make_exo_controller(name: str, timing: Timing, mpc: MPCConfig | None = None, pd: PDConfig | None = None):
-    """``zero`` or a :func:`exotraj.control.controller.make_controller` controller ("mpc", "pd", ...)."""
-    if name == "zero":
-        return _Zero()
-    from exotraj.control.controller import CONTROLLERS as REGISTRY, make_controller
+class ZeroController:
+    """No assistance (the human-effort reference)."""
 
-    if name not in REGISTRY:
-        raise ConfigError(f"unknown controller {name!r}; known: zero, {', '.join(sorted(REGISTRY))}")
-    return make_controller(name, timing, pd if name == "pd" else mpc)
-
-
-class _Zero:
     name = "zero"
     ref_steps = 1
+    last_path = "none"
 
     def reset(self) -> None:
         pass
 
     def step(self, state, reference):
         return np.zeros(2)
+
+
+def make_exo_controller(name: str, timing: Timing, mpc: MPCConfig | None = None, pd: PDConfig | None = None):
+    """``zero`` or the loop's controller (``mpc`` with its bounded-work settings, ``pd``, ...)."""
+    if name == "zero":
+        return ZeroController()
+    from exotraj.control.controller import CONTROLLERS as REGISTRY
+    from exotraj.runtime.controllers import get_controller
+
+    if name not in REGISTRY:
+        raise ConfigError(f"unknown controller {name!r}; known: zero, {', '.join(sorted(REGISTRY))}")
+    return get_controller(name, timing, pd if name == "pd" else mpc)[0]
 
 
 # ---------------------------------------------------------------------------- simulation
@@ -295,81 +139,100 @@ class CosimResult:
     u_human: np.ndarray  # (T, 2)
     dt: float
     metrics: dict = field(default_factory=dict)
+    summary: dict = field(default_factory=dict)  # the loop's run summary
 
 
-def inverse_dynamics(plant: PlantConfig, recording: np.ndarray, dt: float) -> np.ndarray:
-    """Torque (T, 2) that moves the plant along the recording (angle, velocity; acceleration = d/dt velocity)."""
-    acc = np.gradient(recording[:, 2:], dt, axis=0)
-    y, v = recording[:, :2], recording[:, 2:]
-    return plant.inertia * acc + plant.damping * v + plant.gravity * np.sin(y) + plant.load_T0 \
-        + plant.load_K0 * y + plant.load_K1 * v
+def trial_from_recording(recording: np.ndarray, timing: Timing, name: str = "recording"):
+    """A raw trial whose hip channels are the (already calibrated) recording, IMU zero: for
+    co-simulating a bare (T, 4) array; its predictors then skip calibration."""
+    from exotraj.data.trial import Trial
+
+    rec = np.asarray(recording, dtype=float)
+    ch = {HIP_ANGLE["l"]: rec[:, 0], HIP_ANGLE["r"]: rec[:, 1], HIP_VELOCITY["l"]: rec[:, 2],
+          HIP_VELOCITY["r"]: rec[:, 3]}
+    for c in imu_channels("pelvis"):
+        ch[c] = np.zeros(len(rec))
+    return Trial(subject="sim", name=name, sample_rate_hz=timing.rate_hz, channels=ch,
+                 activity=np.zeros(len(rec), dtype=np.int8), source=name)
 
 
-def simulate(recording: np.ndarray, controller: str, timing: Timing, cfg: CosimConfig = CosimConfig(),
-             predictor: Predictor | str = "oracle", mpc: MPCConfig | None = None, pd: PDConfig | None = None,
-             predictor_name: str | None = None) -> CosimResult:
-    """Co-simulate one recording (T, 4) [angle_l, angle_r, vel_l, vel_r] (calibrated, rad, rad/s)."""
+def simulate(recording, controller: str, timing: Timing, cfg: CosimConfig = CosimConfig(),
+             predictor="oracle", mpc: MPCConfig | None = None, pd: PDConfig | None = None,
+             predictor_name: str | None = None, trial=None, offsets=(0.0, 0.0), preprocess=None) -> CosimResult:
+    """Co-simulate one recording through the run-time loop.
+
+    ``recording`` (T, 4): calibrated [angle_l, angle_r, vel_l, vel_r]; ``trial``: its raw trial
+    (the device reports its channels; None: a bare array, see :func:`trial_from_recording`, with
+    Gaussian velocity noise and no calibration). ``predictor``: "oracle", "cv" or a predictor
+    object (a trained model)."""
+    from exotraj.data.channels import FEATURE_PRESETS
+    from exotraj.data.preprocess import PreprocessConfig
+    from exotraj.runtime.config import RuntimeConfig
+    from exotraj.runtime.loop import RuntimeLoop
+
     rec = np.asarray(recording, float)
     if rec.ndim != 2 or rec.shape[1] != 4 or len(rec) < 10:
         raise ConfigError(f"recording must have shape (T >= 10, 4), got {rec.shape}")
+    bare = trial is None
+    if bare:
+        trial = trial_from_recording(rec, timing)
+        if cfg.velocity_noise_model == "recorded":
+            cfg = replace(cfg, velocity_noise_model="gaussian")  # a bare array has no device error
+        preprocess = PreprocessConfig(calibrate=False)
+    dev = CosimDevice(trial, rec, offsets, cfg, mpc, dt=timing.dt)
+    feats = FEATURE_PRESETS["kang-1imu"]
+    if isinstance(predictor, str):
+        pname = predictor
+        if predictor == "oracle":
+            pred = OraclePredictor(dev, timing, feats, cfg.oracle_angle_noise, cfg.oracle_velocity_noise,
+                                   cfg.seed, preprocess)
+        elif predictor == "cv":
+            pred = CVPredictor(timing, feats, preprocess)
+        else:
+            raise ConfigError(f"unknown predictor {predictor!r}; known: oracle, cv (or a predictor object)")
+    else:
+        pname, pred = predictor_name or "model", predictor
+        if bare and getattr(pred, "preprocess", None) is None:
+            pred.preprocess = preprocess
+    ctrl = make_exo_controller(controller, timing, mpc, pd)
+    rcfg = RuntimeConfig(timing=timing, realtime=False, inference_latency_s=timing.latency_steps * timing.dt,
+                         controller=controller)
+    lp = RuntimeLoop(pred, ctrl, dev, rcfg, controller_name=controller)
+    summary = lp.run()
+    n = dev.n
+    res = CosimResult(controller=controller, plant=dev.plant.name, predictor=pname, recording=rec[:n],
+                      state=dev.state[:n], u_exo=dev.u_exo[:n], u_human=dev.u_human[:n], dt=timing.dt,
+                      summary=summary)
+    if summary.get("fault"):
+        raise ConfigError(f"co-simulation ({controller}, plant {dev.plant.name}, {pname}) faulted: {summary['fault']}")
+    res.metrics = run_metrics(res, cfg.hf_cutoff_hz)
+    return res
+
+
+def simulate_reference_zero(recording: np.ndarray, timing: Timing, cfg: CosimConfig = CosimConfig(),
+                            mpc: MPCConfig | None = None) -> np.ndarray:
+    """The stand-alone co-simulation without exoskeleton torque (the human alone), as it ran before
+    the plant became a device: the reference the device is tested against. Returns the state (T, 4)."""
+    rec = np.asarray(recording, float)
     dt, T = timing.dt, len(rec)
     plant = PlantConfig.preset(cfg.plant, mpc)
     hum = cfg.human
     kp, kd = hum.gains(plant)
     b_int = hum.intrinsic(plant)
     delay = int(round(hum.delay_s / dt))
-    alpha = 1.0 - math.exp(-2 * math.pi * hum.cutoff_hz * dt)  # first-order low-pass per tick
+    alpha = 1.0 - math.exp(-2 * math.pi * hum.cutoff_hz * dt)
     ff = inverse_dynamics(plant, rec, dt) if hum.feedforward else np.zeros((T, 2))
-    rng = np.random.default_rng(cfg.seed)
-    noise = rng.standard_normal((T, 4)) * np.array([cfg.angle_noise] * 2 + [cfg.velocity_noise] * 2)
-    pred_rng = np.random.default_rng([cfg.seed, 1])
-    if isinstance(predictor, str):
-        pname = predictor
-        if predictor == "oracle":
-            predictor = oracle_predictor(rec, timing, cfg.oracle_angle_noise, cfg.oracle_velocity_noise)
-        elif predictor == "cv":
-            predictor = cv_predictor(timing)
-        else:
-            raise ConfigError(f"unknown predictor {predictor!r}; known: oracle, cv (or a callable)")
-    else:
-        pname = predictor_name or "model"
-    ctrl = make_exo_controller(controller, timing, mpc, pd)
-    if hasattr(ctrl, "reset"):
-        ctrl.reset()
-
     state = np.empty((T, 4))
-    sensed = np.empty((T, 4))
-    u_exo = np.zeros((T, 2))
-    u_h = np.zeros((T, 2))
     y, v = rec[0, :2].copy(), rec[0, 2:].copy()
     fb = np.zeros(2)
-    per_pred, lat = timing.steps_per_prediction, timing.latency_steps
-    current, pending, cur_start, pend_start = None, None, 0, 0
     for k in range(T):
         state[k, :2], state[k, 2:] = y, v
-        sensed[k] = state[k] + noise[k]
-        # --- perception: start a prediction every L - N ticks, usable `lat` ticks later
-        if k % per_pred == 0:
-            pending, pend_start = predictor(k, sensed, pred_rng), k
-        if pending is not None and k >= pend_start + lat:
-            current, cur_start, pending = pending, pend_start, None
-        # --- exoskeleton torque
-        if controller != "zero" and current is not None:
-            s = k - cur_start  # prediction row s-1 is the reference for "now" (row 0 = tick start+1)
-            ref = current[max(s - 1, 0):]
-            u_exo[k] = np.asarray(ctrl.step(sensed[k].copy(), ref), float)
-        # --- human torque: feedforward + delayed, low-passed feedback on the true state
         j = max(k - delay, 0)
         e = rec[j] - state[j]
         fb = fb + alpha * (kp * e[:2] + kd * e[2:] - fb)
-        u_h[k] = ff[k] + fb + b_int * (rec[k, 2:] - v)
-        y, v = verlet_tick(plant, y, v, u_exo[k] + u_h[k], dt, cfg.substeps)
-        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(v))):
-            raise ConfigError(f"co-simulation diverged at tick {k} ({controller}, plant {plant.name})")
-    res = CosimResult(controller=controller, plant=plant.name, predictor=pname, recording=rec, state=state,
-                      u_exo=u_exo, u_human=u_h, dt=dt)
-    res.metrics = run_metrics(res, cfg.hf_cutoff_hz)
-    return res
+        u_h = ff[k] + fb + b_int * (rec[k, 2:] - v)
+        y, v = verlet_tick(plant, y, v, u_h, dt, cfg.substeps)
+    return state
 
 
 # ---------------------------------------------------------------------------- metrics
@@ -505,8 +368,9 @@ def run_experiment(trials: list, timing: Timing, cfg: CosimConfig = CosimConfig(
                    controllers: tuple[str, ...] = ("zero", "pd", "mpc"), plants: tuple[str, ...] = PLANTS,
                    predictors: tuple[str, ...] = ("oracle",), model=None, model_preprocess=None,
                    max_s: float | None = None, progress: bool = True) -> tuple[list[dict], list[CosimResult]]:
-    """Co-simulate every (trial, plant, predictor, controller); 'zero' runs once per (trial, plant)
-    and serves every predictor as the effort reference. Returns per-run rows and the results."""
+    """Co-simulate every (trial, plant, predictor, controller) through the loop; 'zero' runs once per
+    (trial, plant) and serves every predictor as the effort reference. Returns per-run rows and
+    the results. ``model``: a loaded predictor (for predictor "model")."""
     from exotraj.data.preprocess import PreprocessConfig, prepare_trial
 
     pre = model_preprocess or PreprocessConfig()
@@ -515,13 +379,13 @@ def run_experiment(trials: list, timing: Timing, cfg: CosimConfig = CosimConfig(
         prep = prepare_trial(tr, pre)
         n = len(prep.targets) if max_s is None else min(len(prep.targets), int(round(max_s / timing.dt)))
         rec = prep.targets[:n]
-        feats = prep.features[:n]
+        off = (prep.offsets.get(HIP_ANGLE["l"], 0.0), prep.offsets.get(HIP_ANGLE["r"], 0.0))
         for plant in plants:
             for pred in predictors:
                 for c in controllers:
                     if c == "zero" and pred != predictors[0]:
                         continue
-                    jobs.append((tr, rec, feats, plant, pred, c))
+                    jobs.append((tr, rec, off, plant, pred, c))
     try:
         from tqdm import tqdm
 
@@ -531,15 +395,15 @@ def run_experiment(trials: list, timing: Timing, cfg: CosimConfig = CosimConfig(
     results: list[CosimResult] = []
     rows: list[dict] = []
     zero_of: dict[tuple[str, str], CosimResult] = {}
-    for tr, rec, feats, plant, pred, c in it:
+    for tr, rec, off, plant, pred, c in it:
         pcfg = replace(cfg, plant=plant)
         if pred == "model":
             if model is None:
                 raise ConfigError("predictor 'model' needs --predictor RUN_DIR")
-            p = model_predictor(model, feats, pre.feature_names)
+            p = model
         else:
             p = pred
-        r = simulate(rec, c, timing, pcfg, predictor=p, predictor_name=pred)
+        r = simulate(rec, c, timing, pcfg, predictor=p, predictor_name=pred, trial=tr, offsets=off)
         if c == "zero":
             zero_of[(tr.key, plant)] = r
         z = zero_of.get((tr.key, plant))
@@ -547,6 +411,10 @@ def run_experiment(trials: list, timing: Timing, cfg: CosimConfig = CosimConfig(
             for k in ("human_rms_Nm", "human_abs_mean_Nm"):
                 r.metrics[k.replace("_Nm", "_saving_pct")] = 100.0 * (1.0 - r.metrics[k] / z.metrics[k])
         results.append(r)
+        sv = r.summary.get("solver") or {}
         rows.append({"trial": tr.key, "plant": plant, "predictor": "-" if c == "zero" else pred,
-                     "controller": c, "seconds": len(rec) * timing.dt, "metrics": r.metrics})
+                     "controller": c, "seconds": len(r.recording) * timing.dt, "metrics": r.metrics,
+                     "loop": {"late_predictions": r.summary.get("late_predictions"),
+                              "solver_paths": {k: v["share"] for k, v in (sv.get("paths") or {}).items()},
+                              "max_abs_torque_nm": r.summary.get("max_abs_torque_nm")}})
     return rows, results

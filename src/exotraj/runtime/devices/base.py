@@ -54,8 +54,9 @@ class Device(Protocol):
 
 def open_device(spec: str, *, dataset: str | None = None, loop: bool = True, max_duration_s: float | None = None,
                 **kw) -> Device:
-    """``replay:PATH``, ``tcp:HOST:PORT`` or ``can:INTERFACE:CHANNEL`` (see :mod:`.replay`, :mod:`.tcp`,
-    :mod:`.can`; for CAN, ``kw`` are :class:`.can.CanDeviceConfig` fields)."""
+    """``replay:PATH``, ``cosim:PATH`` (``kw`` ``plant``), ``tcp:HOST:PORT`` or ``can:INTERFACE:CHANNEL``
+    (see :mod:`.replay`, :mod:`.cosim`, :mod:`.tcp`, :mod:`.can`; for CAN, ``kw`` are
+    :class:`.can.CanDeviceConfig` fields)."""
     kind, _, rest = spec.partition(":")
     if kind == "can":
         from exotraj.runtime.devices.can import CanDevice, CanDeviceConfig
@@ -69,6 +70,11 @@ def open_device(spec: str, *, dataset: str | None = None, loop: bool = True, max
         from exotraj.runtime.devices.replay import ReplayDevice
 
         return ReplayDevice.from_path(rest, dataset=dataset, loop=loop, max_duration_s=max_duration_s, **kw)
+    if kind == "cosim" and rest:
+        from exotraj.runtime.devices.cosim import CosimConfig, CosimDevice
+
+        return CosimDevice.from_path(rest, dataset=dataset, cfg=CosimConfig(plant=kw.pop("plant", "interaction")),
+                                     max_duration_s=max_duration_s)
     if kind == "tcp" and rest:
         from exotraj.runtime.devices.tcp import TcpDevice
 
@@ -76,4 +82,4 @@ def open_device(spec: str, *, dataset: str | None = None, loop: bool = True, max
         if not port.isdigit():
             raise ExotrajError(f"--device {spec!r}: expected tcp:HOST:PORT (e.g. tcp:127.0.0.1:5555)")
         return TcpDevice(host or "127.0.0.1", int(port), **kw)
-    raise ExotrajError(f"--device {spec!r}: expected replay:PATH, tcp:HOST:PORT or can:INTERFACE:CHANNEL")
+    raise ExotrajError(f"--device {spec!r}: expected replay:PATH, cosim:PATH, tcp:HOST:PORT or can:INTERFACE:CHANNEL")
