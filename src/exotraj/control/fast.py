@@ -66,9 +66,9 @@ class FastMPC:
     Hot-path layout: all vectors are time-major and interleave the joints
     (``[z_0l, z_0r, z_1l, z_1r, ...]``), so the reference rows map on them without transposes;
     every matrix is a precomputed Kronecker ``M (x) I_2``. Per solve: one matmul builds all the
-    data-dependent vectors from ``[x0, reference rows]`` (they are affine in it) straight into the
-    constant row of the iteration matrix; per Newton iteration: 11 numpy calls (3 matmuls, one
-    sin, one cos, in-place updates) on preallocated buffers.
+    data-dependent vectors from ``[x0, reference rows]`` (they are affine in it); then one call
+    of the compiled Newton kernel and, with a bound active, slices of the compiled active-set
+    kernel (:mod:`exotraj.control.fast_kernels`).
     """
 
     def __init__(self, problem: MPCProblem) -> None:
@@ -152,38 +152,18 @@ class FastMPC:
                 table[i, j] = np.kron(Hinv[i], el) + np.kron(Hinv[j], er)
         self._Htab = table
         self._grid_scale = (_COS_GRID - 1) / 2.0
-        # hot-path buffers: Maug = [Phi_y | Rb2 J0 | H_tr + J0'Rb2 J0] (x) I_2 with one data row
-        # (the constant terms, written by the setup matmul), then cu and the free bounded states
+        # per-solve data (written by the setup matmul): the constant row of [y, r_lin, g_lin]
+        # (y_free, Rb2 cu, b + J0'Rb2 cu), then cu and the free bounded states
         n2, k3 = 2 * N, self._sizes[2]
-        self._F = np.zeros((n2 + 1) * k3 + n2 + nst)
-        self._Maug = self._F[: (n2 + 1) * k3].reshape(n2 + 1, k3)
-        self._Maug[:n2] = self._Mbig[:, :k3]
-        self._Fset = self._F[n2 * k3 :]
-        self._yfh, self._cRB = self._Fset[:n2], self._Fset[n2:k3]
+        self._Fset = np.zeros(k3 + n2 + nst)
         self._cu, self._sfree = self._Fset[k3 : k3 + n2], self._Fset[k3 + n2 :]
         self._setup_Ma = np.ascontiguousarray(np.vstack([self._setup_M, self._setup_c]))
         self._xin = np.zeros(nin + 1)
         self._xin[-1] = 1.0
-        self._zaug = np.zeros(n2 + 1)
-        self._zaug[-1] = 1.0
-        self._zv = self._zaug[:n2]
-        self._Ab = np.zeros(k3)
-        self._Ab_y, self._Ab_rg = self._Ab[:n2], self._Ab[n2:]
-        self._RGb = np.zeros(2 * n2)
-        self._RGb_r, self._RGb_g = self._RGb[:n2], self._RGb[n2:]
-        self._sv, self._cv, self._tmp, self._grad, self._step = (np.zeros(n2) for _ in range(5))
+        self._zv = np.zeros(n2)  # the iterate, warm-started from the shifted previous solution
         self._Sk = np.ascontiguousarray(self._Mbig[:, k3:])
-        # the active-set path's: the same with the bounded states ([z, 1] @ MaugS)
-        self._MaugS = np.zeros((n2 + 1, self._Mbig.shape[1]))
-        self._MaugS[:n2] = self._Mbig
-        self._zaugS = np.zeros(n2 + 1)
-        self._zaugS[-1] = 1.0
-        self._AbS = np.zeros(self._Mbig.shape[1])
-        self._AbS_y, self._AbS_rg, self._AbS_s = self._AbS[:n2], self._AbS[n2:k3], self._AbS[k3:]
-        self._cv2 = self._cv[:, None]
-        self._cvec = np.zeros(len(self._clo))
-        self._cvec_u, self._cvec_s = self._cvec[:n2], self._cvec[n2:]
-        # compiled hot path's operands (contiguous)
+        # compiled hot path's operands (contiguous): [z, 1] @ [M3; drow3] = [y, r_lin, g_lin] and
+        # [z, 1] @ [Mbig; drowS] = the same plus the scaled bounded states
         self._M3 = np.ascontiguousarray(self._Mbig[:, :k3])
         self._drow3 = self._Fset[:k3]
         self._drowS = np.zeros(self._Mbig.shape[1])
