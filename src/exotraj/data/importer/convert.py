@@ -180,7 +180,7 @@ def import_file(path: Path, root: Path, imap: ImportMap, timing: Timing | None =
     trials: list[Trial] = []
     for k, seg in enumerate(segments, start=1):
         n = len(seg.t)
-        start = float(seg.t[0] - t[0]) if n else float("nan")
+        start = float(seg.t[0] - t[0]) if n else None  # None: no grid sample (JSON has no NaN)
         info = {"segment": k, "start_s": start, "duration_s": n / rs.target_rate_hz, "samples": n}
         if n < need:
             info["kept"] = False

@@ -75,5 +75,5 @@ def write_import(trials: list[Trial], reports: list[FileReport], imap: ImportMap
         "target_rate_hz": imap.resample.target_rate_hz, "max_gap_s": imap.resample.max_gap_s,
         "min_duration_s": imap.resample.min_duration_s, "interpolant": imap.resample.interpolant,
         "files": [r.to_dict() for r in reports],
-    }, indent=2) + "\n")
+    }, indent=2, allow_nan=False) + "\n")  # strict JSON: readable by any parser
     return paths
