@@ -97,3 +97,21 @@ channels = {hip_flexion_angle_l_rad = {column = "a", unit = "deg"}}
     for tr in trials:
         assert tr.sample_rate_hz == 200.0
         assert "w.csv [" in tr.source
+
+
+def test_import_of_a_500hz_log_is_downsampled(tmp_path):
+    t = irregular(500.0, 4.0, 0.1, seed=5)
+    (tmp_path / "logs" / "S1").mkdir(parents=True)
+    pd.DataFrame({"t_us": t * 1e6, "g": np.rad2deg(np.sin(2 * np.pi * 2 * t))}).to_csv(
+        tmp_path / "logs" / "S1" / "fast.csv", index=False)
+    (tmp_path / "m.toml").write_text('''format = "exotraj-import-map"
+version = 1
+[[layouts]]
+time = {column = "t_us", unit = "us"}
+channels = {hip_flexion_velocity_l_rad_s = {column = "g", unit = "deg/s"}}
+''')
+    (tr,), rep = import_file(tmp_path / "logs" / "S1" / "fast.csv", tmp_path / "logs", load_map(tmp_path / "m.toml"))
+    # Mean source rate 500.8 Hz -> M = ceil(2 * 500.8 / 200) = 6.
+    assert rep.done == "downsampled 500.8->200 Hz (cubic to 1200 Hz, FIR anti-alias, decimate 6)"
+    grid = t[0] + 0.1 + np.arange(len(tr)) / 200.0  # edges of 0.1 s dropped
+    assert np.abs(tr.channels["hip_flexion_velocity_l_rad_s"] - np.sin(2 * np.pi * 2 * grid)).max() < 1e-3
