@@ -128,3 +128,11 @@ def test_nan_rows_are_missing_samples(tmp_path):
     path, root, m = setup(tmp_path, df)
     trials, rep = import_file(path, root, load_map(m))
     assert rep.rows_dropped == 3 + 41 and len(trials) == 2 and len(rep.stats.gaps) == 1
+
+
+def test_byte_order_mark_and_crlf_are_read(tmp_path):
+    df = log()
+    text = "\ufeff" + df.to_csv(index=False).replace("\n", "\r\n")
+    path, root, m = setup(tmp_path, text=text)
+    (t,), rep = import_file(path, root, load_map(m))
+    assert rep.layout == "v1" and len(t) == 2 * len(df) - 1

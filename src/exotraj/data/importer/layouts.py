@@ -79,7 +79,7 @@ def _read_text(path: Path) -> tuple[pd.DataFrame, bool, int]:
     """(frame, headered, repeated header rows dropped); all cells as strings."""
     where = str(path)
     try:
-        with path.open("r", errors="strict") as f:
+        with path.open("r", encoding="utf-8-sig", errors="strict") as f:  # -sig: drop a BOM
             first = f.readline()
     except (OSError, UnicodeDecodeError) as e:
         raise DataError(f"{where}: cannot read as text ({e})") from None
@@ -87,7 +87,7 @@ def _read_text(path: Path) -> tuple[pd.DataFrame, bool, int]:
     headered = any(s and not _is_number(s) for s in fields)
     try:
         df = pd.read_csv(path, header=0 if headered else None, dtype=str, skipinitialspace=True,
-                         keep_default_na=False)
+                         keep_default_na=False, encoding="utf-8-sig")
     except pd.errors.EmptyDataError:
         return pd.DataFrame(), headered, 0
     except (OSError, ValueError, pd.errors.ParserError) as e:
