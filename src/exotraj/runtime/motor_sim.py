@@ -23,6 +23,7 @@ python-can's ``virtual`` interface does not cross processes: between processes u
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 from dataclasses import dataclass
@@ -137,7 +138,10 @@ class MotorSimulator:
         self.host_id = host_id
         self.faults = list(faults or [])
         self.ambient_c, self.heat, self.tau_th = ambient_c, heat_c_per_nm2, thermal_tau_s
-        self.counts = {"received": 0, "replies": 0, "lost": 0, "late": 0, "error_frames": 0, "ignored": 0}
+        self.counts = {"received": 0, "replies": 0, "lost": 0, "late": 0, "error_frames": 0, "ignored": 0,
+                       "handled_over_1ms": 0}
+        self.max_lag_s = 0.0
+        self.max_gc_s = 0.0
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.error: str | None = None
@@ -217,6 +221,12 @@ class MotorSimulator:
             self.counts["ignored"] += 1  # our own replies echoed, other nodes
             return
         self.counts["received"] += 1
+        if msg.timestamp:  # how long the frame waited in this process (kernel receive -> now)
+            lag = time.time() - msg.timestamp
+            if lag > self.max_lag_s:
+                self.max_lag_s = lag
+            if lag > 0.001:
+                self.counts["handled_over_1ms"] += 1
         m = self.motors[msg.arbitration_id]
         data = bytes(msg.data)
         kind = ak.special_kind(data)
@@ -268,11 +278,26 @@ class MotorSimulator:
     def serve(self, duration_s: float | None = None) -> dict:
         """Answer frames until ``stop()`` or ``duration_s`` (blocking)."""
         t_end = None if duration_s is None else time.monotonic() + duration_s
+        gc_t0 = [0.0]
+
+        def gc_probe(phase, info):
+            if phase == "start":
+                gc_t0[0] = time.perf_counter()
+            else:
+                self.max_gc_s = max(self.max_gc_s, time.perf_counter() - gc_t0[0])
+        # Firmware answers within a fraction of a ms: a full collection of the start-up objects
+        # (measured: 71 ms) must not fall on a frame, so they are frozen out of it.
+        gc.collect()
+        gc.freeze()
+        gc.callbacks.append(gc_probe)
         try:
             while not self._stop.is_set() and (t_end is None or time.monotonic() < t_end):
                 self.process(0.05)
         except Exception as e:  # reported through stats()
             self.error = f"{type(e).__name__}: {e}"
+        finally:
+            gc.callbacks.remove(gc_probe)
+            gc.unfreeze()
         return self.stats()
 
     def start(self) -> "MotorSimulator":
@@ -295,7 +320,9 @@ class MotorSimulator:
                              "max_abs_torque_nm": round(max((abs(t) for t in cmds), default=0.0), 6),
                              "last_torque_nm": cmds[-1] if cmds else None,
                              "temperature_c": round(m.temperature, 2)}
-        return {**self.counts, "motors": per, "error": self.error}
+        return {**self.counts, "max_handling_lag_ms": round(self.max_lag_s * 1e3, 3),
+                "max_gc_pause_ms": round(self.max_gc_s * 1e3, 3), "motors": per,
+                "error": self.error}
 
 
 def sim_on_bus(interface: str, channel: str, motor_ids, lim, **kw) -> MotorSimulator:

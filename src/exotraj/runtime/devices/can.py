@@ -256,6 +256,7 @@ class CanDevice:
         self._missing = np.zeros(n, dtype=np.int64)
         self._behind = np.zeros(n, dtype=np.int64)
         self._sent_at = 0.0
+        self._sent_wall = 0.0
         self._values = np.zeros(len(self.channel_names))
         self._frame = SensorFrame(0, 0.0, self._values, self.channel_names)
         self._seq = 0
@@ -266,6 +267,7 @@ class CanDevice:
         self._finished = False
         self.read_us = _Samples()
         self.write_us = _Samples()
+        self.reply_us = _Samples()  # reply receive time after the tick's commands went out
         self.counts = {"frames_sent": 0, "frames_received": 0, "replies": 0, "lost_replies": 0, "late_replies": 0,
                        "missing_ticks": 0, "bus_errors": 0, "other_frames": 0, "extended_frames": 0,
                        "over_temperature": 0}
@@ -301,6 +303,7 @@ class CanDevice:
         for msg in self._msgs:
             msg.data[:] = data
             self._send(msg)
+        self._sent_wall = 0.0  # replies to these frames are not tick replies (no latency sample)
 
     def _drain(self, timeout: float = 0.0) -> None:
         """Take every frame waiting on the bus (the first wait up to ``timeout``)."""
@@ -330,6 +333,8 @@ class CanDevice:
                 self.counts["other_frames"] += 1  # our own commands echoed, other nodes
                 continue
             i = idx[data[0]]
+            if msg.timestamp and self._sent_wall:  # kernel receive time (socketcan, udp_multicast)
+                self.reply_us.add((msg.timestamp - self._sent_wall) * 1e6)
             r = ak.decode_reply(lim, data)
             got[i] += 1
             self.counts["replies"] += 1
@@ -452,6 +457,7 @@ class CanDevice:
             if self._send(msg):
                 self._pending[i] += 1
         self._sent_at = time.monotonic()
+        self._sent_wall = time.time()
         self.write_us.add((time.perf_counter_ns() - t0) * 1e-3)
 
     def close(self) -> None:
@@ -492,4 +498,5 @@ class CanDevice:
                 "firmware": self.cfg.firmware, "motors": {s.side: s.motor_id for s in self.sides},
                 **self.counts, "error_codes": dict(self.error_codes), "max_temperature_c": temps,
                 "read_ms": self.read_us.pct_ms(), "write_ms": self.write_us.pct_ms(),
+                "reply_latency_ms": self.reply_us.pct_ms(),
                 "closed_with": list(self.closed_with)}
