@@ -49,9 +49,9 @@ class LogWriter:
             self._f.write(",".join(self.columns) + "\n")
             self._f.flush()
         elif self.kind == "mcap":
-            from exotraj.runtime.mcap_log import McapTickWriter
+            from exotraj.runtime.mcap_log import McapProcessWriter
 
-            self._mcap = McapTickWriter(self.path, self.columns)
+            self._mcap = McapProcessWriter(self.path, self.columns)
         else:
             import pyarrow as pa
 

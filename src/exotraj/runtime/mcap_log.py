@@ -16,9 +16,11 @@ message per tick, stamped with the tick's loop time (the run's start in Unix tim
 - ``/exo/events``: safety faults and notes (holds, derating) with their reasons.
 
 The loop's log writer thread (:class:`exotraj.runtime.log.LogWriter`, bounded queue, the tick
-never waits) hands this writer one chunk of rows at a time; each becomes MCAP messages and the
-MCAP chunk is closed and flushed, so a crash loses at most the rows not yet handed over and
-:func:`read_mcap` still reads every chunk written (it stops at a record cut short).
+never waits) hands one chunk of rows at a time to :class:`McapProcessWriter`, which passes it
+to a writer process; there each chunk becomes MCAP messages and the MCAP chunk is closed and
+flushed, so a crash loses at most the rows not yet handed over and :func:`read_mcap` still
+reads every chunk written (it stops at a record cut short). A run killed outright leaves the
+writer process to finish the file itself.
 """
 
 from __future__ import annotations
@@ -154,8 +156,7 @@ class McapTickWriter:
         self._ch["/exo/prediction"] = self._channel("/exo/prediction", PREDICTION_SCHEMA)
         self._ch["/exo/events"] = self._channel("/exo/events", EVENT_SCHEMA)
         self._w.flush()
-        self.loop = None
-        self._n_pred = self._n_events = self._n_notes = 0
+        self.extras: LoopExtras | None = None
         self.messages_written = 0
         self._seq = 0
 
@@ -166,7 +167,7 @@ class McapTickWriter:
 
     def attach(self, loop) -> None:
         """Record the loop's predictions and safety events too (read from the writer thread)."""
-        self.loop = loop
+        self.extras = LoopExtras(loop)
         self.dt = loop.timing.dt
 
     def _add(self, topic: str, t_s: float, msg: dict) -> None:
@@ -176,42 +177,140 @@ class McapTickWriter:
         self._seq += 1
         self.messages_written += 1
 
-    def write_rows(self, chunk: np.ndarray) -> None:
+    def write_rows(self, chunk: np.ndarray, predictions=(), events=()) -> None:
+        """One chunk of rows (then the MCAP chunk is closed and flushed), with the predictions
+        ``(base, session, pred)`` and events ``(kind, tick, reason)`` that came with it."""
         ti = self.topics.columns.index("t_s")
         tick_i = self.topics.columns.index("tick")
         for row in chunk:
             t_s = row[ti] if row[ti] == row[ti] else row[tick_i] * self.dt
             for topic, msg in self.topics.messages(row):
                 self._add(topic, t_s, msg)
-        if self.loop is not None and len(chunk):
-            self._write_extras(int(chunk[-1, tick_i]))
+        if self.extras is not None and len(chunk):
+            predictions, events = self.extras.take(int(chunk[-1, tick_i]))
+        self._write_extras(predictions, events)
         self._w.flush()
 
-    def _write_extras(self, upto_tick: int | None) -> None:
+    def _write_extras(self, predictions, events) -> None:
+        for base, session, pred in predictions:
+            self._add("/exo/prediction", base * self.dt, prediction_message(base, session, pred, self.dt))
+        for kind, tick, reason in events:
+            self._add("/exo/events", tick * self.dt, {"tick": int(tick), "kind": kind, "reason": str(reason)})
+
+    def close(self, metadata: dict | None = None, predictions=(), events=()) -> None:
+        if self.extras is not None:
+            predictions, events = self.extras.take(None)
+        self._write_extras(predictions, events)
+        if metadata:
+            self._w.add_metadata("exotraj", {k: v if isinstance(v, str) else json.dumps(v, default=str)
+                                             for k, v in metadata.items()})
+        self._w.finish()
+        self._f.close()
+
+
+class LoopExtras:
+    """What the loop adds besides rows: new predictions and safety events since the last call."""
+
+    def __init__(self, loop) -> None:
+        self.loop = loop
+        self._n_pred = self._n_events = self._n_notes = 0
+
+    def take(self, upto_tick: int | None) -> tuple[list, list]:
         lp = self.loop
-        preds = lp.predictions
-        while self._n_pred < len(preds):
-            base, session, pred = preds[self._n_pred]
+        preds, events = [], []
+        src = lp.predictions
+        while self._n_pred < len(src):
+            base, session, pred = src[self._n_pred]
             if upto_tick is not None and base > upto_tick:
                 break
-            self._add("/exo/prediction", base * self.dt, prediction_message(base, session, pred, self.dt))
+            preds.append((int(base), session, np.array(pred, dtype=np.float64)))
             self._n_pred += 1
         for kind, items, attr in (("fault", lp.safety.events, "_n_events"), ("note", lp.safety.notes, "_n_notes")):
             n = getattr(self, attr)
             while n < len(items):
-                e = items[n]
-                self._add("/exo/events", e["tick"] * self.dt, {"tick": int(e["tick"]), "kind": kind,
-                                                               "reason": str(e["reason"])})
+                events.append((kind, int(items[n]["tick"]), str(items[n]["reason"])))
                 n += 1
             setattr(self, attr, n)
+        return preds, events
+
+
+def _writer_main(conn, path: str, columns: list, dt: float, t0_ns: int) -> None:
+    """The MCAP writer process: rows in, messages out, until told to close (or the run dies:
+    then it finishes the file, which is complete even after a crash of the run)."""
+    try:
+        w = McapTickWriter(path, columns, dt=dt, start_time_ns=t0_ns)
+    except Exception as e:
+        conn.send(("error", f"{type(e).__name__}: {e}"))
+        return
+    conn.send(("ready", None))
+    metadata = None
+    try:
+        while True:
+            msg = conn.recv()
+            if msg[0] == "rows":
+                w.write_rows(msg[1], msg[2], msg[3])
+            elif msg[0] == "close":
+                metadata = msg[1]
+                w.close(metadata, msg[2], msg[3])
+                conn.send(("closed", w.messages_written))
+                return
+    except (EOFError, OSError, KeyboardInterrupt):
+        w.close(None)
+
+
+class McapProcessWriter:
+    """:class:`McapTickWriter` in its own process. The run's log writer thread only pickles each
+    chunk of rows through a pipe: the JSON encoding and compression (about 30 ms a second of
+    run) would otherwise hold this process's interpreter lock, and a writer thread preempted by
+    the OS while holding it delays the tick thread (measured: 100 of 108 deadline misses of a
+    60 s run fell within 75 ms after a chunk hand-over)."""
+
+    def __init__(self, path: str | Path, columns: list[str], dt: float = 0.005, start_timeout_s: float = 60.0) -> None:
+        import multiprocessing as mp
+
+        require_mcap()
+        self.path = Path(path)
+        self.topics = TickTopics(columns)
+        self.dt = dt
+        self.extras: LoopExtras | None = None
+        self.messages_written = 0
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_writer_main, args=(child, str(self.path), list(columns), dt, time.time_ns()),
+                                 name="exotraj-mcap", daemon=False)
+        self._proc.start()
+        child.close()
+        if not self._conn.poll(start_timeout_s):
+            self._proc.kill()
+            raise OSError(f"{self.path}: the MCAP writer process did not start within {start_timeout_s:.0f} s")
+        status, err = self._conn.recv()
+        if status != "ready":
+            self._proc.join(5)
+            raise OSError(f"{self.path}: cannot write the MCAP log ({err})")
+
+    def attach(self, loop) -> None:
+        self.extras = LoopExtras(loop)
+        self.dt = loop.timing.dt
+
+    def _take(self, upto):
+        return self.extras.take(upto) if self.extras is not None else ([], [])
+
+    def write_rows(self, chunk: np.ndarray) -> None:
+        if len(chunk) == 0:
+            return
+        preds, events = self._take(int(chunk[-1, self.topics.columns.index("tick")]))
+        self._conn.send(("rows", np.ascontiguousarray(chunk), preds, events))
 
     def close(self, metadata: dict | None = None) -> None:
-        if self.loop is not None:
-            self._write_extras(None)
-        if metadata:
-            self._w.add_metadata("exotraj", {k: json.dumps(v, default=str) for k, v in metadata.items()})
-        self._w.finish()
-        self._f.close()
+        preds, events = self._take(None)
+        meta = {k: json.dumps(v, default=str) for k, v in (metadata or {}).items()} or None
+        try:
+            self._conn.send(("close", meta, preds, events))
+            if self._conn.poll(120):
+                _, self.messages_written = self._conn.recv()
+        finally:
+            self._conn.close()
+            self._proc.join(30)
 
 
 def _records(path: Path):
