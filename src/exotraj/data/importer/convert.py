@@ -12,7 +12,6 @@ other problem (a mapped column absent, time going backwards, ...) is an error na
 from __future__ import annotations
 
 import hashlib
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
