@@ -89,3 +89,31 @@ def test_normalizer_from_training_only(prepared):
     np.testing.assert_array_equal(norm.feat_mean, again.feat_mean)
     allf = np.concatenate([p.features for p in prepared])
     assert not np.allclose(norm.feat_mean, allf.mean(0))
+
+
+def test_guard_gap_around_every_held_out_block(prepared):
+    cfg = SplitConfig(seed=2)
+    split = make_split(prepared, ["S01", "S02", "S03"], ["S05"], cfg)
+    guard = int(round(cfg.guard_s * 200.0))
+    held = split.test["indist"] + split.val
+    for seg in split.train:
+        for b in held:
+            if b.trial == seg.trial:
+                # no training sample within `guard` samples of a held-out block
+                assert seg.stop <= b.start - guard or seg.start >= b.stop + guard, (seg, b)
+    for i, a in enumerate(held):
+        for b in held[i + 1:]:
+            if a.trial == b.trial:
+                assert a.stop + guard <= b.start or b.stop + guard <= a.start
+
+
+def test_held_out_fraction_is_enforced_or_refused(prepared):
+    # exactly the asked share is held out ...
+    split = make_split(prepared, ["S01", "S02"], None, SplitConfig(seed=0, val_fraction=0.1))
+    for subj in ("S01", "S02"):
+        total = sum(len(p) for p in prepared if p.trial.subject == subj)
+        got = sum(s.stop - s.start for s in split.val if prepared[s.trial].trial.subject == subj)
+        assert got >= 0.1 * total - 6 * 200, subj  # within one block of the asked share
+    # ... or the split is refused, naming the subject, when the blocks cannot fit
+    with pytest.raises(ConfigError, match="could hold out only"):
+        make_split(prepared, ["S01"], None, SplitConfig(seed=0, block_s=200.0))

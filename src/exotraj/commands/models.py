@@ -12,7 +12,7 @@ import numpy as np
 
 from exotraj.errors import ConfigError, ExotrajError
 
-DEFAULT_MODELS = ("fastfm", "fm", "lstm", "tcn", "transformer")
+DEFAULT_MODELS = ("fastfm", "fm", "lstm", "tcn", "transformer", "linear")
 
 
 # -- option helpers -----------------------------------------------------------------------------
@@ -297,7 +297,8 @@ def table_rows(results: list[dict]) -> list[dict]:
     for r in results:
         for nfe in r["nfes"]:
             sets = r["by_nfe"][str(nfe)]
-            row = {"model": r["model"], "nfe": nfe if r["is_flow"] else None, "latency_ms": r["latency_ms"][str(nfe)],
+            label = r["model"] if r.get("seed") is None else f"{r['model']} (seed {r['seed']})"
+            row = {"model": label, "nfe": nfe if r["is_flow"] else None, "latency_ms": r["latency_ms"][str(nfe)],
                    "train_minutes": r["train"]["train_minutes"], "steps": r["train"]["steps"],
                    "n_parameters": r["train"]["n_parameters"]}
             for s in ("indist", "crosssub"):
@@ -366,29 +367,146 @@ def run_compare(args, log=print) -> dict:
     if unused:
         raise ConfigError(f"--set: option(s) {unused} apply to none of the models {models}")
     out_root = Path(args.out) if args.out else None
+    seeds = _seed_list(getattr(args, "seeds", None), args.seed)
+    seed_models = _csv(getattr(args, "seed_models", None)) or models
+    jobs = max(1, int(getattr(args, "jobs", 1) or 1))
+    if jobs > 1 and out_root is None:
+        raise ConfigError("compare --jobs N trains in separate processes and needs --out for their run folders")
     folds = []
     t0 = time.time()
     for split in splits:
+        plan = [(name, seed) for name in models for seed in (seeds if name in seed_models else seeds[:1])]
+        ov_of = {name: {k: v for k, v in overrides.items() if _accepts(name, k)} for name in models}
+
+        def run_dir_of(name, seed):
+            if out_root is None:
+                return None
+            return out_root / split.name / (name if len(seeds) == 1 else f"{name}_s{seed}")
+
+        trained = {}
+        if jobs > 1:
+            _train_side_by_side(args, split, P, plan, ov_of, run_dir_of, jobs, log, t0)
         results = []
-        for name in models:
-            ov = {k: v for k, v in overrides.items() if _accepts(name, k)}
-            run_dir = out_root / split.name / name if out_root else None
-            model, summ = fit_one(name, P, split, prep, args, run_dir, overrides=ov, log=log)
+        for name, seed in plan:
+            run_dir = run_dir_of(name, seed)
+            if jobs > 1:
+                from exotraj.models.registry import load_predictor
+
+                model = load_predictor(run_dir)
+                summ = json.loads((run_dir / "train_log.json").read_text())
+            else:
+                args.seed = seed
+                model, summ = fit_one(name, P, split, prep, args, run_dir, overrides=ov_of[name], log=log)
+            trained[(name, seed)] = True
             nfes = (fm_nfes if name == "fm" else fast_nfes) if model.is_flow else [1]
             ev = eval_sets(model, P, split.test, nfes, args.stride, args.uncertainty if model.is_flow else 0,
                            args.max_windows, latency_n=args.latency_n)
             summ = {k: v for k, v in summ.items() if k != "history"}
-            results.append({"model": name, "is_flow": model.is_flow, "nfes": nfes, "train": summ, **ev})
-            log(f"[{time.time() - t0:6.0f}s] {split.name} {name}: trained {summ['steps']} steps in "
+            results.append({"model": name, "seed": seed, "is_flow": model.is_flow, "nfes": nfes, "train": summ, **ev})
+            log(f"[{time.time() - t0:6.0f}s] {split.name} {name} seed {seed}: {summ['steps']} steps in "
                 f"{summ['train_minutes']:.1f} min; crosssub ADE(40) "
                 + ", ".join(f"nfe{n}={ev['by_nfe'][str(n)].get('crosssub', {}).get('ade', {}).get('combined', {}).get('40', float('nan')):.4f}"
                             for n in nfes))
         folds.append({"split": split.name, "train_subjects": split.train_subjects,
                       "test_subjects": sorted({P[s.trial].trial.subject for s in split.test.get("crosssub", [])}),
-                      "results": results, "rows": table_rows(results)})
+                      "results": results, "rows": table_rows(results), "seed_summary": seed_summary(results)})
     return {"folds": folds, "models": models, "loso": bool(args.loso), "dataset": args.dataset,
             "preset": args.preset, "window_stride": args.stride, "wall_minutes": (time.time() - t0) / 60,
+            "seeds": seeds, "seed_models": seed_models, "features": args.features,
             "train_config": train_config(args).to_dict(), "overrides": overrides}
+
+
+def _seed_list(spec: str | None, default: int) -> list[int]:
+    if not spec:
+        return [default]
+    try:
+        return [int(x) for x in _csv(spec)]
+    except ValueError:
+        raise ConfigError(f"--seeds: expected comma-separated integers, got {spec!r}") from None
+
+
+#: budget flags forwarded to the side-by-side training processes: (flag, attribute)
+_BUDGET_FLAGS = (("--max-steps", "max_steps"), ("--max-minutes", "max_minutes"), ("--batch-size", "batch_size"),
+                 ("--lr", "lr"), ("--weight-decay", "weight_decay"), ("--warmup-steps", "warmup_steps"),
+                 ("--val-every", "val_every"), ("--patience", "patience"), ("--offset-aug", "offset_aug"),
+                 ("--amplitude-aug", "amplitude_aug"), ("--time-warp-aug", "time_warp_aug"), ("--ema", "ema"),
+                 ("--obs-steps", "obs_steps"))
+
+
+def _train_side_by_side(args, split, P, plan, ov_of, run_dir_of, jobs, log, t0) -> None:
+    """Train the plan's runs as separate ``exotraj train`` processes, ``jobs`` at a time, each with
+    one torch thread (on a small machine two single-thread runs beat one two-thread run)."""
+    import subprocess
+    from concurrent.futures import ThreadPoolExecutor
+
+    test = sorted({P[s.trial].trial.subject for s in split.test.get("crosssub", [])})
+
+    def argv(name, seed):
+        a = [sys.executable, "-m", "exotraj.cli", "train", "--model", name, "--dataset", args.dataset,
+             "--features", args.features, "--split-seed", str(args.split_seed), "--train-subjects",
+             ",".join(split.train_subjects), "--preset", args.preset, "--seed", str(seed), "--no-progress",
+             "--threads", str(args.threads or 1), "--out", str(run_dir_of(name, seed))]
+        if args.root:
+            a += ["--root", str(args.root)]
+        if test:
+            a += ["--test-subjects", ",".join(test)]
+        for flag, attr in _BUDGET_FLAGS:
+            v = getattr(args, attr, None)
+            if v is not None:
+                a += [flag, str(v)]
+        for k, v in ov_of[name].items():
+            a += ["--set", f"{k}={v}"]
+        return a
+
+    def one(item):
+        name, seed = item
+        rd = run_dir_of(name, seed)
+        rd.mkdir(parents=True, exist_ok=True)
+        with open(rd / "train.log", "w") as f:
+            rc = subprocess.run(argv(name, seed), stdout=f, stderr=subprocess.STDOUT).returncode
+        if rc != 0:
+            tail = (rd / "train.log").read_text()[-600:]
+            raise ExotrajError(f"training {name} (seed {seed}) failed with exit code {rc}; {rd / 'train.log'}:\n{tail}")
+        log(f"[{time.time() - t0:6.0f}s] {split.name} {name} seed {seed}: trained -> {rd}")
+
+    with ThreadPoolExecutor(max_workers=jobs) as ex:
+        list(ex.map(one, plan))
+
+
+def seed_summary(results: list[dict]) -> list[dict]:
+    """Mean and spread (sample std) over seeds of the main figures per (model, NFE) and test set."""
+    acc: dict = {}
+    for r in results:
+        for nfe in r["nfes"]:
+            for set_name, m in r["by_nfe"][str(nfe)].items():
+                if not m.get("n_windows"):
+                    continue
+                key = (r["model"], nfe if r["is_flow"] else None, set_name)
+                acc.setdefault(key, []).append({
+                    "combined_40": m["ade"]["combined"]["40"], "angle_40": m["ade"]["angle"]["40"],
+                    "velocity_40": m["ade"]["velocity"]["40"], "angle_step1": m["ade_per_step"]["angle"][0],
+                    "combined_20": m["ade"]["combined"]["20"]})
+    out = []
+    for (model, nfe, set_name), lst in acc.items():
+        row = {"model": model, "nfe": nfe, "set": set_name, "seeds": len(lst)}
+        for k in lst[0]:
+            v = np.array([x[k] for x in lst])
+            row[k] = {"mean": float(v.mean()), "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0,
+                      "values": v.round(5).tolist()}
+        out.append(row)
+    return out
+
+
+def markdown_seed_table(summary: list[dict], set_name: str = "crosssub") -> str:
+    lines = ["| Method | NFE | seeds | combined ADE 20 | combined ADE 40 | angle ADE 40 (rad) | velocity ADE 40 (rad/s) "
+             "| angle error step 1 (rad) |", "|---|---|---|---|---|---|---|---|"]
+    rows = sorted((r for r in summary if r["set"] == set_name), key=lambda r: r["combined_40"]["mean"])
+    for r in rows:
+        def ms(k, nd=4):
+            return f"{r[k]['mean']:.{nd}f} ± {r[k]['std']:.{nd}f}" if r["seeds"] > 1 else f"{r[k]['mean']:.{nd}f}"
+        lines.append(f"| {r['model']} | {r['nfe'] or '—'} | {r['seeds']} | {ms('combined_20')} | {ms('combined_40')} | "
+                     f"{ms('angle_40')} | {ms('velocity_40')} | {ms('angle_step1')} |")
+    return "\n".join(lines)
 
 
 def _accepts(name: str, key: str) -> bool:
@@ -438,7 +556,10 @@ def cmd_compare(args) -> int:
         parts.append("\n".join(lines))
     else:
         rows = res["folds"][0]["rows"]
-        parts.append(markdown_table(rows))
+        parts.append("CrossSub, mean ± std over seeds (sorted by combined ADE 40):\n\n"
+                     + markdown_seed_table(res["folds"][0]["seed_summary"], "crosssub"))
+        parts.append("InDist, mean ± std over seeds:\n\n" + markdown_seed_table(res["folds"][0]["seed_summary"], "indist"))
+        parts.append("Every run:\n\n" + markdown_table(rows))
         parts.append("CrossSub by channel group:\n\n" + markdown_groups(rows))
     text = "\n\n".join(parts)
     print(text)
@@ -579,6 +700,11 @@ def register(sub) -> None:
     p.add_argument("--fm-nfe", default="1,3,10")
     p.add_argument("--fastfm-nfe", default="1")
     p.add_argument("--loso", action="store_true", help="leave-one-subject-out folds: mean and spread")
+    p.add_argument("--seeds", default=None, help="comma-separated training seeds (default: --seed)")
+    p.add_argument("--seed-models", default=None, help="models trained with every seed (default: all); the "
+                                                       "others with the first seed only")
+    p.add_argument("--jobs", type=int, default=1, help="trainings side by side, each its own process "
+                                                       "(with --threads 1: 2 on a 2-core machine)")
     p.add_argument("--uncertainty", type=int, default=0, metavar="K")
     p.add_argument("--latency-n", type=int, default=200)
     p.add_argument("--out", default=None, help="folder for the trained runs")

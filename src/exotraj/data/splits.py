@@ -21,10 +21,16 @@ from exotraj.errors import ConfigError
 
 @dataclass(frozen=True)
 class SplitConfig:
+    """``guard_s``: samples left out on both sides of every held-out block, so that the
+    zero-phase label filter (which reads both ways) never carries a held-out sample into a
+    training label; 0.15 s covers the default 12 Hz, order-2 label filter, whose impulse response
+    falls below 1e-3 of its peak within 30 samples (150 ms at 200 Hz) each way."""
+
     indist_fraction: float = 0.05
     val_fraction: float = 0.05
     block_s: float = 6.0
     seed: int = 0
+    guard_s: float = 0.15
 
     def __post_init__(self) -> None:
         for name in ("indist_fraction", "val_fraction"):
@@ -33,6 +39,8 @@ class SplitConfig:
                 raise ConfigError(f"split.{name} must be in [0, 0.5), got {v}")
         if self.block_s <= 0:
             raise ConfigError(f"split.block_s must be > 0 s, got {self.block_s}")
+        if self.guard_s < 0:
+            raise ConfigError(f"split.guard_s must be >= 0 s, got {self.guard_s}")
 
 
 @dataclass
@@ -47,39 +55,52 @@ class Split:
 
 
 def _carve(prepared: list[PreparedTrial], trials: list[int], fraction: float, block: int,
-           rng: np.random.Generator, taken: dict[int, list[tuple[int, int]]]) -> list[Segment]:
-    """Pick blocks totalling ``fraction`` of the samples of ``trials`` (one per trial, avoiding taken)."""
+           rng: np.random.Generator, taken: dict[int, list[tuple[int, int]]], guard: int, what: str,
+           subject: str) -> list[Segment]:
+    """Blocks of ``block`` samples totalling ``fraction`` of the samples of ``trials``, apart from
+    earlier blocks by at least ``guard`` samples. Refuses when the fraction cannot be held out."""
     total = sum(len(prepared[i]) for i in trials)
-    n_blocks = int(round(fraction * total / block)) if fraction > 0 else 0
-    if fraction > 0:
-        n_blocks = max(n_blocks, 1)
-    free = [i for i in trials if len(prepared[i]) >= 2 * block and not taken.get(i)]
-    if n_blocks > len(free):
-        free = [i for i in trials if len(prepared[i]) >= 3 * block]
-    order = rng.permutation(len(free))
-    blocks = []
-    for j in order[:n_blocks]:
-        i = free[j]
-        n = len(prepared[i])
-        for _ in range(50):
-            start = int(rng.integers(0, n - block + 1))
-            if all(start + block <= a or start >= b for a, b in taken.get(i, [])):
+    if fraction <= 0:
+        return []
+    n_blocks = max(int(round(fraction * total / block)), 1)
+    blocks: list[Segment] = []
+    # trials in a seeded order; a trial takes blocks while it has room (long trials may hold several)
+    order = [trials[j] for j in rng.permutation(len(trials))]
+    for _ in range(n_blocks):
+        placed = False
+        for i in order:
+            n = len(prepared[i])
+            if n < block + 2 * guard:
+                continue
+            for _ in range(50):
+                start = int(rng.integers(0, n - block + 1))
+                if all(start + block + guard <= a or start >= b + guard for a, b in taken.get(i, [])):
+                    taken.setdefault(i, []).append((start, start + block))
+                    blocks.append(Segment(i, start, start + block))
+                    placed = True
+                    break
+            if placed:
+                order = order[1:] + order[:1]  # spread blocks over trials
                 break
-        else:
-            continue
-        taken.setdefault(i, []).append((start, start + block))
-        blocks.append(Segment(i, start, start + block))
+        if not placed:
+            break
+    got = len(blocks) * block / max(total, 1)
+    if len(blocks) < n_blocks:
+        raise ConfigError(f"subject {subject}: could hold out only {got:.1%} of its {total} samples as {what} "
+                          f"(asked {fraction:.0%} in {block}-sample blocks): its trials are too short or too few; "
+                          f"lower the fraction or the block length (split.block_s)")
     return blocks
 
 
-def _complement(prepared: list[PreparedTrial], trials: list[int], taken: dict[int, list[tuple[int, int]]]) -> list[Segment]:
+def _complement(prepared: list[PreparedTrial], trials: list[int], taken: dict[int, list[tuple[int, int]]],
+                guard: int = 0) -> list[Segment]:
     segs = []
     for i in trials:
         pos = 0
         for a, b in sorted(taken.get(i, [])):
-            if a > pos:
-                segs.append(Segment(i, pos, a))
-            pos = max(pos, b)
+            if a - guard > pos:
+                segs.append(Segment(i, pos, a - guard))
+            pos = max(pos, b + guard)
         if pos < len(prepared[i]):
             segs.append(Segment(i, pos, len(prepared[i])))
     return segs
@@ -107,16 +128,17 @@ def make_split(prepared: list[PreparedTrial], train_subjects: list[str], test_su
     rng = np.random.default_rng(cfg.seed)
     fs = prepared[0].trial.sample_rate_hz
     block = int(round(cfg.block_s * fs))
+    guard = int(round(cfg.guard_s * fs))
     taken: dict[int, list[tuple[int, int]]] = {}
     indist, val = [], []
     for subj in train_subjects:
         trials = [i for i, p in enumerate(prepared) if p.trial.subject == subj]
-        indist += _carve(prepared, trials, cfg.indist_fraction, block, rng, taken)
+        indist += _carve(prepared, trials, cfg.indist_fraction, block, rng, taken, guard, "InDist test", subj)
     for subj in train_subjects:
         trials = [i for i, p in enumerate(prepared) if p.trial.subject == subj]
-        val += _carve(prepared, trials, cfg.val_fraction, block, rng, taken)
+        val += _carve(prepared, trials, cfg.val_fraction, block, rng, taken, guard, "validation", subj)
     train_trials = [i for i, p in enumerate(prepared) if p.trial.subject in train_subjects]
-    train = _complement(prepared, train_trials, taken)
+    train = _complement(prepared, train_trials, taken, guard)
     test = {"indist": indist}
     if test_subjects:
         test["crosssub"] = [Segment(i, 0, len(p)) for i, p in enumerate(prepared) if p.trial.subject in test_subjects]

@@ -108,7 +108,10 @@ class FlowConfig(HeadConfig):
     ``traj_gate``: scale the decoder's trajectory embedding by a learned gate (initialised
     small), so the step position embedding is not drowned by the noise embedding.
     ``recent``: the newest ``recent`` observation steps also enter as per-step tokens.
-    ``temperature``: noise scale of sampled predictions (calibrated on the validation block).
+    ``temperature``: noise scale of sampled predictions.
+    ``encoder``: ``"transformer"`` (the paper: self-attention over the observation tokens) or
+    ``"tcn"`` (causal dilated convolutions over the same tokens, ``enc_layers`` levels with
+    dilations 1, 2, 4, ..., kernel ``enc_kernel``; the decoder is unchanged).
     """
 
     d_model: int = 64
@@ -128,9 +131,15 @@ class FlowConfig(HeadConfig):
     traj_gate: bool = True
     recent: int = 10
     temperature: float = 1.0
+    encoder: str = "transformer"
+    enc_kernel: int = 3
 
     def __post_init__(self):
         self._check_head()
+        if self.encoder not in ("transformer", "tcn"):
+            raise ConfigError(f"FlowConfig.encoder must be 'transformer' or 'tcn', got {self.encoder!r}")
+        if not isinstance(self.enc_kernel, int) or self.enc_kernel < 2:
+            raise ConfigError(f"FlowConfig.enc_kernel must be an integer >= 2, got {self.enc_kernel!r}")
         _pos_int(self, "d_model", "n_heads", "enc_layers", "dec_layers", "d_ff", "patch", "nfe", "traj_patch")
         if self.pred not in ("x", "v"):
             raise ConfigError(f"FlowConfig.pred must be 'x' or 'v', got {self.pred!r}")

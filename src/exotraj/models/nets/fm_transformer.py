@@ -30,7 +30,8 @@ class EncoderDecoderNet(nn.Module):
 
     def __init__(self, n_features: int, obs_steps: int, pred_steps: int, d_model: int, n_heads: int,
                  enc_layers: int, dec_layers: int, d_ff: int, dropout: float, patch: int,
-                 t_in: str | None, traj_patch: int = 1, recent: int = 0, traj_gate: bool = False):
+                 t_in: str | None, traj_patch: int = 1, recent: int = 0, traj_gate: bool = False,
+                 encoder: str = "transformer", enc_kernel: int = 3):
         super().__init__()
         if pred_steps % traj_patch:
             from exotraj.errors import ConfigError
@@ -42,7 +43,15 @@ class EncoderDecoderNet(nn.Module):
         n_dec = pred_steps // traj_patch
         self.embed = PatchEmbed(n_features, obs_steps, patch, d_model, recent=recent)
         self.t_embed = TimeEmbed(d_model) if t_in else None
-        self.enc = nn.ModuleList(EncoderLayer(d_model, n_heads, d_ff, dropout) for _ in range(enc_layers))
+        # the condition encoder: self-attention over the tokens (the paper) or causal dilated
+        # convolutions over them (dilations 1, 2, 4, ...: a TCN trunk), same token interface
+        self.encoder_kind = encoder
+        if encoder == "tcn":
+            from exotraj.models.nets.tcn import CausalBlock
+
+            self.enc = nn.ModuleList(CausalBlock(d_model, enc_kernel, 2 ** i, dropout) for i in range(enc_layers))
+        else:
+            self.enc = nn.ModuleList(EncoderLayer(d_model, n_heads, d_ff, dropout) for _ in range(enc_layers))
         self.enc_norm = nn.LayerNorm(d_model)
         self.traj_in = nn.Linear(4 * traj_patch, d_model) if t_in else None
         # a learned gate on the trajectory embedding, started small, so the step position
@@ -58,8 +67,14 @@ class EncoderDecoderNet(nn.Module):
         h = self.embed(obs)
         if self.t_in == "encoder":
             h = h + self.t_embed(t)[:, None, :]
-        for layer in self.enc:
-            h = layer(h)
+        if self.encoder_kind == "tcn":
+            h = h.transpose(1, 2)
+            for layer in self.enc:
+                h = layer(h)
+            h = h.transpose(1, 2)
+        else:
+            for layer in self.enc:
+                h = layer(h)
         return self.enc_norm(h)
 
     def decode(self, x: Tensor | None, t: Tensor | None, c: Tensor) -> Tensor:
@@ -89,7 +104,8 @@ class FlowPredictor(Predictor):
         c = config
         self.net = EncoderDecoderNet(self.n_net_inputs, timing.obs_steps, timing.pred_steps, c.d_model, c.n_heads,
                                      c.enc_layers, c.dec_layers, c.d_ff, c.dropout, c.patch, c.t_in,
-                                     c.traj_patch, recent=c.recent, traj_gate=c.traj_gate)
+                                     c.traj_patch, recent=c.recent, traj_gate=c.traj_gate, encoder=c.encoder,
+                                     enc_kernel=c.enc_kernel)
         self.nfe = c.nfe
 
     def _field(self, out: Tensor, x: Tensor, t: Tensor) -> Tensor:
