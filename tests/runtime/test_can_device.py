@@ -6,6 +6,12 @@ for outstanding replies, so the runs are deterministic: every fault comes from i
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from rt_helpers import BigPD
@@ -246,3 +252,63 @@ def test_open_without_motors_and_bad_config(request):
         open_device("can:virtual")
     d = open_device("can:virtual:x", motors=parse_motors("left=3,right=4"), model="ak60-6")
     assert d.lim.t_max == 15.0 and d.channel_names[:2] == (HIP_ANGLE["l"], HIP_ANGLE["r"])
+
+
+def test_zero_torque_and_exit_on_stop_request(rig):
+    r = rig()
+
+    class Stopping:
+        def __init__(self, dev):
+            self.dev, self.n, self.loop = dev, 0, None
+            self.channel_names, self.sample_rate_hz = dev.channel_names, dev.sample_rate_hz
+
+        def __getattr__(self, name):
+            return getattr(self.dev, name)
+
+        def read(self):
+            self.n += 1
+            if self.n == 700:
+                self.loop.request_stop()
+            return self.dev.read()
+
+    dev = Stopping(r.dev)
+    timing = Timing()
+    lp = RuntimeLoop(ExtrapolatingPredictor(timing, feature_names=HIPS, latency_s=0.004), BigPD(timing), dev,
+                     RuntimeConfig(timing=timing, duration_s=10.0))
+    dev.loop = lp
+    s = lp.run()
+    assert s["stop_reason"] == "stop_requested" and s["ticks"] < 2000
+    tq = _torque(lp)
+    assert np.abs(tq[690]).max() > 0.5 and np.all(tq[-1] == 0.0)
+    assert r.dev.closed_with == ["zero_torque", "exit_motor_mode"]
+    for mid in (1, 2):
+        assert r.events(mid)[-1] == "exit" and abs(r.cmds(mid)[-1]) <= HALF_CODE_T
+
+
+def test_cli_run_against_motor_sim_in_another_process(tmp_path):
+    """``exotraj motor-sim`` and ``exotraj run --device can:udp_multicast:...`` as two processes."""
+    exe = [sys.executable, "-m", "exotraj.cli"] if not (Path(sys.executable).parent / "exotraj").exists() else \
+        [str(Path(sys.executable).parent / "exotraj")]
+    chan = f"exo-test-{os.getpid()}"
+    sim = subprocess.Popen([*exe, "motor-sim", "--interface", "udp_multicast", "--channel", chan, "--motors", "1,2",
+                            "--replay", "synthetic", "--duration", "60", "--json"], stdout=subprocess.PIPE, text=True)
+    try:
+        out = subprocess.run([*exe, "run", "--model", "fake:extrapolate", "--device", f"can:udp_multicast:{chan}",
+                              "--motors", "left=1,right=2", "--motor-model", "ak80-9", "--imu", "replay:synthetic",
+                              "--controller", "pd", "--duration", "2", "--log", str(tmp_path / "run.mcap"), "--json"],
+                             capture_output=True, text=True, timeout=300)
+    finally:
+        sim.terminate()
+        sim_out, _ = sim.communicate(timeout=30)
+    assert out.returncode == 0, out.stderr[-2000:]
+    s = json.loads(out.stdout)
+    assert s["ticks"] == 400 and s["clock"] == "realtime"
+    c = s["can"]
+    assert c["interface"] == "udp_multicast" and c["replies"] >= 2 * 390
+    assert c["closed_with"] == ["zero_torque", "exit_motor_mode"]
+    assert c["read_ms"]["p99"] is not None and c["write_ms"]["p99"] is not None
+    stats = json.loads(sim_out)
+    assert stats["motors"]["1"]["events"][0] == "enter" and stats["motors"]["1"]["events"][-1] == "exit"
+    from exotraj.runtime.log import read_log
+
+    assert len(read_log(tmp_path / "run.mcap")) == 400

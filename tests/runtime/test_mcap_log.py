@@ -141,3 +141,15 @@ def test_topic_table_covers_every_column():
     covered = {c for names in tt.names.values() for c in names}
     assert covered == set(cols)
     assert "mpc_us" in tt.names["/exo/solver"] and "torque_l" in tt.names["/exo/torque"]
+
+
+def test_log_convert_command(gait_trial, tmp_path, capsys):
+    from exotraj.cli import main
+
+    pq = tmp_path / "run.parquet"
+    run([gait_trial], log=pq)
+    assert main(["log", "convert", str(pq), str(tmp_path / "run.mcap")]) == 0
+    assert "messages" in capsys.readouterr().out
+    assert len(read_log(tmp_path / "run.mcap")) == len(read_log(pq))
+    assert main(["log", "convert", str(tmp_path / "missing.parquet"), str(tmp_path / "x.mcap")]) != 0
+    assert main(["log", "convert", str(pq), str(tmp_path / "x.parquet")]) != 0

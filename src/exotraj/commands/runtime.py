@@ -25,8 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--backend", default="auto", choices=("auto", "onnx", "torch"),
                    help="inference backend (default auto: ONNX Runtime when installed, the run's model exported "
                         "once and cached beside the checkpoint after a parity check; else torch)")
-    r.add_argument("--device", required=True, help="replay:PATH (a trial file or folder), tcp:HOST:PORT, or "
-                   "cosim:PATH (a simulated wearer and exoskeleton driven by the recording: the plant in the loop)")
+    r.add_argument("--device", required=True, help="replay:PATH (a trial file or folder), tcp:HOST:PORT, "
+                   "can:INTERFACE:CHANNEL (AK motors, see --motors), or cosim:PATH (a simulated wearer and "
+                   "exoskeleton driven by the recording: the plant in the loop)")
     r.add_argument("--plant", default="interaction", choices=("rigid", "interaction"),
                    help="cosim: the simulated plant (default interaction: the wearer's limb load)")
     r.add_argument("--dataset", default=None, help="dataset reader for replay:PATH when the path cannot tell")

@@ -65,11 +65,21 @@ def resolve_channel(interface: str, channel: str) -> str:
         return f"239.255.{(h >> 8) & 0xFF}.{max(1, h & 0xFF)}"
 
 
+def udp_port(channel: str) -> int:
+    """The UDP port of a ``udp_multicast`` channel: one per channel name (buses of different names
+    on one host do not hear each other), the default port for an explicit group address."""
+    try:
+        ipaddress.ip_address(channel)
+        return UDP_PORT
+    except ValueError:
+        return 40000 + (zlib.crc32(channel.encode()) >> 16) % 20000
+
+
 def open_bus(interface: str, channel: str, **kw):
     can = require_python_can()
     ch = resolve_channel(interface, channel)
     if interface == "udp_multicast":
-        kw.setdefault("port", UDP_PORT)
+        kw.setdefault("port", udp_port(channel))
     try:
         return can.Bus(interface=interface, channel=ch, **kw)
     except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as e:
