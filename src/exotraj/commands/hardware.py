@@ -128,8 +128,8 @@ def start_live(args: argparse.Namespace, loop):
 
 def cmd_motor_sim(args: argparse.Namespace) -> int:
     from exotraj.runtime.devices import ak_codec as ak
-    from exotraj.runtime.motor_sim import MotorSimulator, parse_fault
     from exotraj.runtime.devices.can import open_bus
+    from exotraj.runtime.motor_sim import MotorSimulator, parse_fault
 
     try:
         ids = [int(x) for x in args.motors.split(",") if x.strip()]
@@ -153,7 +153,7 @@ def cmd_motor_sim(args: argparse.Namespace) -> int:
         sim = MotorSimulator(bus, ids, lim, trajectory=np.zeros((2, 4)), **kw)
     if not args.json:
         print(f"motor-sim: motors {ids} ({args.motor_model}) on {args.interface}:{args.channel}", file=sys.stderr)
-    signal.signal(signal.SIGTERM, lambda *_: sim._stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: sim.request_stop())
     try:
         stats = sim.serve(args.duration)
     except KeyboardInterrupt:

@@ -32,6 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
+from exotraj.timing import Timing
+
 SAFETY_NAMES = ("ok", "hold", "fading", "fault")
 INT_FIELDS = {"tick", "seq", "session", "new_sample", "pred_id", "pred_age", "safety_state", "deadline_miss",
               "solver_path", "solver_iters"}
@@ -136,14 +138,14 @@ def prediction_message(base: int, session, pred: np.ndarray, dt: float) -> dict:
 class McapTickWriter:
     """Writes row chunks as messages (see the module doc). Not thread-safe: one writer thread."""
 
-    def __init__(self, path: str | Path, columns: list[str], dt: float = 0.005,
+    def __init__(self, path: str | Path, columns: list[str], dt: float | None = None,
                  start_time_ns: int | None = None) -> None:
         require_mcap()
         from mcap.writer import CompressionType, Writer
 
         self.path = Path(path)
         self.topics = TickTopics(columns)
-        self.dt = dt
+        self.dt = Timing().dt if dt is None else dt
         self.t0_ns = time.time_ns() if start_time_ns is None else int(start_time_ns)
         self._f = open(self.path, "wb")
         # Chunks are closed by flush() after each hand-over; the size bound only caps memory.
@@ -265,18 +267,19 @@ class McapProcessWriter:
     the OS while holding it delays the tick thread (measured: 100 of 108 deadline misses of a
     60 s run fell within 75 ms after a chunk hand-over)."""
 
-    def __init__(self, path: str | Path, columns: list[str], dt: float = 0.005, start_timeout_s: float = 60.0) -> None:
+    def __init__(self, path: str | Path, columns: list[str], dt: float | None = None,
+                 start_timeout_s: float = 60.0) -> None:
         import multiprocessing as mp
 
         require_mcap()
         self.path = Path(path)
         self.topics = TickTopics(columns)
-        self.dt = dt
+        self.dt = Timing().dt if dt is None else dt
         self.extras: LoopExtras | None = None
         self.messages_written = 0
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_writer_main, args=(child, str(self.path), list(columns), dt, time.time_ns()),
+        self._proc = ctx.Process(target=_writer_main, args=(child, str(self.path), list(columns), self.dt, time.time_ns()),
                                  name="exotraj-mcap", daemon=False)
         self._proc.start()
         child.close()
@@ -391,10 +394,12 @@ def read_mcap_log(path: str | Path):
     return df
 
 
-def parquet_to_mcap(src: str | Path, dst: str | Path, dt: float = 0.005) -> int:
-    """Convert a Parquet (or CSV, or crashed-run journal) log to MCAP; the messages written."""
+def parquet_to_mcap(src: str | Path, dst: str | Path, dt: float | None = None) -> int:
+    """Convert a Parquet (or CSV, or crashed-run journal) log to MCAP; the messages written.
+    ``dt``: the loop period the log was taken at (default :class:`exotraj.timing.Timing`'s)."""
     from exotraj.runtime.log import read_log
 
+    dt = Timing().dt if dt is None else dt
     df = read_log(src)
     table = df.to_numpy(dtype=np.float64, na_value=np.nan)
     w = McapTickWriter(dst, list(df.columns), dt=dt)

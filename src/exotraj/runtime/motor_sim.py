@@ -305,6 +305,10 @@ class MotorSimulator:
         self._thread.start()
         return self
 
+    def request_stop(self) -> None:
+        """End ``serve`` after the frame in hand (thread- and signal-safe)."""
+        self._stop.set()
+
     def stop(self) -> dict:
         self._stop.set()
         if self._thread is not None:
@@ -323,9 +327,3 @@ class MotorSimulator:
         return {**self.counts, "max_handling_lag_ms": round(self.max_lag_s * 1e3, 3),
                 "max_gc_pause_ms": round(self.max_gc_s * 1e3, 3), "motors": per,
                 "error": self.error}
-
-
-def sim_on_bus(interface: str, channel: str, motor_ids, lim, **kw) -> MotorSimulator:
-    """A simulator on a newly opened bus (``exotraj motor-sim``)."""
-    bus = open_bus(interface, channel)
-    return MotorSimulator(bus, list(motor_ids), lim, **kw)

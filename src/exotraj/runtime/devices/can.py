@@ -33,6 +33,7 @@ from exotraj.data.channels import HIP_ANGLE, HIP_TORQUE, HIP_VELOCITY
 from exotraj.errors import ConfigError, ExotrajError
 from exotraj.runtime.devices import ak_codec as ak
 from exotraj.runtime.devices.base import SensorFrame
+from exotraj.timing import Timing
 
 SIDE_NAMES = {"l": "left", "r": "right"}
 UDP_PORT = 43113
@@ -169,7 +170,7 @@ class CanDeviceConfig:
     reply_wait_s: float = 0.0
     open_timeout_s: float = 2.0
     torque_limit_nm: float | None = None
-    sample_rate_hz: float = 200.0
+    sample_rate_hz: float | None = None  # None: the loop's rate (exotraj.timing.Timing)
     bus_kwargs: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -178,6 +179,8 @@ class CanDeviceConfig:
         if len({m.motor_id for m in self.motors} | {self.host_id}) != 3:
             raise ConfigError(f"motor ids {[m.motor_id for m in self.motors]} and host id {self.host_id} must differ")
         ak.limits_for(self.model, self.firmware, **self.limits)  # refuses V3, checks overrides
+        if self.sample_rate_hz is None:
+            object.__setattr__(self, "sample_rate_hz", Timing().rate_hz)
         for name in ("temperature_limit_c", "open_timeout_s", "sample_rate_hz"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
