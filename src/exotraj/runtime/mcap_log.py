@@ -279,8 +279,8 @@ class McapProcessWriter:
         self.messages_written = 0
         ctx = mp.get_context("spawn")
         self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_writer_main, args=(child, str(self.path), list(columns), self.dt, time.time_ns()),
-                                 name="exotraj-mcap", daemon=False)
+        self._proc = ctx.Process(target=_writer_main, name="exotraj-mcap", daemon=False,
+                                 args=(child, str(self.path), list(columns), self.dt, time.time_ns()))
         self._proc.start()
         child.close()
         if not self._conn.poll(start_timeout_s):

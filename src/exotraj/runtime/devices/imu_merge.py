@@ -81,7 +81,8 @@ class ImuMerge:
             self.stale_frames += 1
             if not self._fault_sent:
                 self._fault_sent = True
-                self._faults.append(f"imu_stale: no IMU sample within {self.max_age_s * 1e3:.0f} ms of the motor sample")
+                self._faults.append(f"imu_stale: no IMU sample within {self.max_age_s * 1e3:.0f} ms "
+                                    "of the motor sample")
         v = self._values
         v[: self._n_m] = fr.values
         v[self._n_m:] = self._last
