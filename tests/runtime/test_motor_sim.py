@@ -123,17 +123,42 @@ def test_injected_faults(buses, kind):
             assert rs[3].temperature_c == 95.0 and rs[2].temperature_c < 30.0
 
 
-def test_plant_mode_moves_with_torque(buses):
-    host, bus = buses
-    sim = MotorSimulator(bus, [1], LIM, mode="plant", trajectory=np.zeros((2, 4)))
-    _send(host, 1, ak.ENTER_MOTOR_MODE)
+def _plant_run(host, bus, torque, n=40):
+    from exotraj.runtime.devices.cosim import CosimConfig, CosimDevice
+
+    plant = CosimDevice.from_path("synthetic", dataset="synthetic", cfg=CosimConfig(plant="rigid"))
+    sim = MotorSimulator(bus, [1, 2], LIM, mode="plant", plant=plant)
+    for mid in (1, 2):
+        _send(host, mid, ak.ENTER_MOTOR_MODE)
     sim.process()
     _replies(host)
-    for _ in range(20):
-        _send(host, 1, ak.encode_command(LIM, t=1.0))
+    pos = []
+    for _ in range(n):
+        _send(host, 1, ak.encode_command(LIM, t=torque))
         sim.process()
-    r = ak.decode_reply(LIM, _replies(host)[-1].data)
-    assert r.velocity > 0.5 and r.position > 0.01  # a positive torque flexes the leg
+        assert _replies(host) == []  # the plant waits for both motors' commands of the tick
+        _send(host, 2, ak.encode_command(LIM, t=0.0))
+        sim.process()
+        rs = {r.motor_id: r for r in (ak.decode_reply(LIM, m.data) for m in _replies(host))}
+        assert set(rs) == {1, 2}
+        pos.append(rs[1].position)
+    return np.array(pos), plant
+
+
+def test_plant_mode_moves_the_cosim_plant_with_the_torque(buses, request):
+    host, bus = buses
+    p0, plant0 = _plant_run(host, bus, 0.0)
+    ch = f"sim2-{request.node.name}"
+    h2, b2 = can.Bus(interface="virtual", channel=ch), can.Bus(interface="virtual", channel=ch)
+    try:
+        p1, plant1 = _plant_run(h2, b2, 3.0)
+    finally:
+        h2.shutdown()
+        b2.shutdown()
+    assert plant0.n == plant1.n == 40  # one plant tick per pair of commands
+    np.testing.assert_allclose(plant1.u_exo[:40, 0], 3.0, atol=36 / 4095)  # the motor's torque reached it
+    d = p1 - p0
+    assert d[-1] > 0.005 and np.all(np.diff(d[5:]) > -1e-3)  # a flexion torque flexes the hip more
 
 
 def test_parse_fault_and_bad_input():
@@ -146,3 +171,5 @@ def test_parse_fault_and_bad_input():
         parse_fault("lost@x")
     with pytest.raises(ConfigError, match="trajectory"):
         MotorSimulator(None, [1], LIM, trajectory=None)
+    with pytest.raises(ConfigError, match="plant"):
+        MotorSimulator(None, [1, 2], LIM, mode="plant")

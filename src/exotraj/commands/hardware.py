@@ -29,7 +29,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--motor-firmware", default="v1")
     m.add_argument("--replay", default=None, help="recording the joints follow (trial file or folder, as replay:PATH)")
     m.add_argument("--dataset", default=None)
-    m.add_argument("--plant", action="store_true", help="move as the leg model (Eq. 11) under the motor torque")
+    m.add_argument("--plant", default=None, choices=["rigid", "interaction"],
+                   help="move as the co-simulation plant (a simulated wearer tracking --replay plus the motor "
+                        "torque; see exotraj run --device cosim:) instead of replaying the recording")
     m.add_argument("--advance", default="time", choices=["time", "command"],
                    help="replay: by wall time (default) or one sample per command")
     m.add_argument("--fault", action="append", default=[],
@@ -139,18 +141,20 @@ def cmd_motor_sim(args: argparse.Namespace) -> int:
                            ) from None
     if signs is not None and len(signs) != len(ids):
         raise ExotrajError(f"--signs gives {len(signs)} values for {len(ids)} motors")
-    if not args.replay and not args.plant:
-        raise ExotrajError("motor-sim: give --replay RECORDING or --plant")
+    if not args.replay:
+        raise ExotrajError("motor-sim: give --replay RECORDING (the joints follow it, or with --plant the "
+                           "simulated wearer tracks it)")
     lim = ak.limits_for(args.motor_model, args.motor_firmware)
     faults = [parse_fault(f) for f in args.fault]
     bus = open_bus(args.interface, args.channel)
-    kw = dict(mode="plant" if args.plant else "replay", advance=args.advance, signs=signs, faults=faults)
-    if args.replay:
-        sim = MotorSimulator.from_recording(bus, ids, lim, args.replay, args.dataset, **kw)
-    else:
-        import numpy as np
+    kw = dict(advance=args.advance, signs=signs, faults=faults)
+    if args.plant:
+        from exotraj.runtime.devices.cosim import CosimConfig, CosimDevice
 
-        sim = MotorSimulator(bus, ids, lim, trajectory=np.zeros((2, 4)), **kw)
+        plant = CosimDevice.from_path(args.replay, dataset=args.dataset, cfg=CosimConfig(plant=args.plant))
+        sim = MotorSimulator(bus, ids, lim, mode="plant", plant=plant, **kw)
+    else:
+        sim = MotorSimulator.from_recording(bus, ids, lim, args.replay, args.dataset, **kw)
     if not args.json:
         print(f"motor-sim: motors {ids} ({args.motor_model}) on {args.interface}:{args.channel}", file=sys.stderr)
     signal.signal(signal.SIGTERM, lambda *_: sim.request_stop())

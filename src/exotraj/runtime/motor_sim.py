@@ -9,8 +9,11 @@ clamped to the model's range; outside it, zero. The joint moves
 - ``replay``: as a recorded trial's hip angle and velocity (``advance="command"``: one sample per
   command, deterministic; ``"time"``: by wall time since motor mode was entered), played forward
   then backward so that the joint never jumps when the recording ends, or
-- ``plant``: as the leg model of Eq. 11 (inertia, damping, gravity of the MPC's config, no
-  interaction torque) driven by the motor torque, one ``dt`` per command.
+- ``plant``: as the co-simulation plant (:class:`exotraj.runtime.devices.cosim.CosimDevice`:
+  the rigid-body hip of Eq. 11, with or without the wearer's limb load, driven by a simulated
+  human tracking the recording plus the motors' torque), one tick per pair of commands: when
+  every motor has its command of tick k, the plant takes their torques and moves to k + 1, and
+  every motor replies with the new state.
 
 Temperature follows a first-order model (heating with torque squared). :class:`SimFault` injects,
 per motor and command index: ``lost`` (no reply), ``late`` (the reply held back ``delay``
@@ -106,14 +109,15 @@ class MotorSimulator:
     """The simulated motors on one bus (see the module doc).
 
     ``trajectory``: [T, 4] hip angle l, r and velocity l, r (rad, rad/s) for ``replay``; motor i
-    follows side ``sides[i]`` (0 left, 1 right) times ``signs[i]``.
+    follows side ``sides[i]`` (0 left, 1 right) times ``signs[i]``. ``plant``: a co-simulation
+    device (``read`` / ``write`` of both hips per tick) for ``mode="plant"``.
     """
 
     def __init__(self, bus, motor_ids: list[int], lim: ak.MotorLimits, *, trajectory: np.ndarray | None = None,
                  mode: str = "replay", advance: str = "command", sides: list[int] | None = None,
                  signs: list[float] | None = None, host_id: int = 0, faults: list[SimFault] | None = None,
                  timing: Timing | None = None, ambient_c: float = 25.0, heat_c_per_nm2: float = 0.05,
-                 thermal_tau_s: float = 60.0) -> None:
+                 thermal_tau_s: float = 60.0, plant=None) -> None:
         require_python_can()
         import can
 
@@ -121,6 +125,8 @@ class MotorSimulator:
             raise ConfigError(f"motor-sim mode must be replay or plant, got {mode!r}")
         if advance not in ("command", "time"):
             raise ConfigError(f"motor-sim advance must be command or time, got {advance!r}")
+        if mode == "plant" and (plant is None or len(motor_ids) != 2):
+            raise ConfigError("motor-sim plant mode needs a co-simulation plant and two motors (left, right)")
         if mode == "replay" and (trajectory is None or np.asarray(trajectory).ndim != 2
                                  or np.asarray(trajectory).shape[1] != 4 or len(trajectory) < 2):
             raise ConfigError("motor-sim replay needs a trajectory [T >= 2, 4] (angle l, r, velocity l, r)")
@@ -145,15 +151,12 @@ class MotorSimulator:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self.error: str | None = None
-        if mode == "plant":
-            from exotraj.control.config import MPCConfig
-
-            c = MPCConfig()
-            self._plant = tuple(np.broadcast_to(np.asarray(x, dtype=float), (2,)).copy()
-                                for x in (c.inertia, c.damping, c.gravity))
-            if self.traj is not None:
-                for m in self.motors.values():
-                    m.p_raw = self._sign_of[m.id] * self.traj[0, m.side]
+        self.plant = plant
+        if plant is not None:
+            names = plant.channel_names
+            self._plant_idx = [names.index(HIP_ANGLE[c]) for c in "lr"]
+            self._plant_state(plant.read())
+        self.plant_ticks = 0  # plant mode: ticks simulated since motor mode was entered
 
     @classmethod
     def from_recording(cls, bus, motor_ids, lim, path: str, dataset: str | None = None, **kw) -> "MotorSimulator":
@@ -172,6 +175,15 @@ class MotorSimulator:
         return cls(bus, motor_ids, lim, trajectory=np.nan_to_num(traj), **kw)
 
     # -- motion -------------------------------------------------------------------------------------
+    def _plant_state(self, frame) -> None:
+        """Every motor's position and velocity from the plant (motor = sign * hip): the angle as its
+        sensors report it (standing offset, noise), the velocity its true one (an encoder's, not
+        the recording's device filter)."""
+        v = self.plant.state[self.plant.last_read_index, 2:]
+        for m in self.motors.values():
+            s = self._sign_of[m.id]
+            m.p_raw, m.v = s * float(frame.values[self._plant_idx[m.side]]), s * float(v[m.side])
+
     def _move(self, m: SimMotor) -> None:
         s = self._sign_of[m.id]
         if self.mode == "replay":
@@ -184,11 +196,6 @@ class MotorSimulator:
             row = self.traj[j if j < n else 2 * n - 2 - j]
             m.p_raw = s * row[m.side]
             m.v = s * row[2 + m.side] * (1.0 if j < n else -1.0)
-        else:  # Eq. 11 explicit Euler in the hip frame, no interaction torque
-            inertia, damping, gravity = (x[m.side] for x in self._plant)
-            y, v, u = s * m.p_raw, s * m.v, s * m.tau
-            acc = (u - damping * v - gravity * np.sin(y)) / inertia
-            m.p_raw, m.v = s * (y + self.dt * v), s * (v + self.dt * acc)
         m.temperature += self.dt * (self.heat * m.tau * m.tau - (m.temperature - self.ambient_c) / self.tau_th)
 
     # -- frames -------------------------------------------------------------------------------------
@@ -234,6 +241,7 @@ class MotorSimulator:
             m.log.append((kind, 0.0))
             if kind == "enter":
                 m.enabled, m.commands, m.t_enter = True, 0, time.monotonic()
+                self.plant_ticks = 0
             elif kind == "exit":
                 m.enabled, m.tau = False, 0.0
             else:
@@ -245,9 +253,36 @@ class MotorSimulator:
         tau = kp * (p_des - pos) + kd * (v_des - m.v) + t_ff if m.enabled else 0.0
         m.tau = min(max(tau, self.lim.t_min), self.lim.t_max)
         m.log.append(("cmd", m.tau))
-        self._move(m)
         k = m.commands
+        if self.mode == "plant":
+            m.commands += 1
+            self._step_plant()
+            return
+        self._move(m)  # (at command index k)
         m.commands += 1
+        self._reply(m, k)
+
+    def _step_plant(self) -> None:
+        """Once every motor has the command of the tick: the plant moves, every motor replies."""
+        ks = [m.commands for m in self.motors.values()]
+        if min(ks) != max(ks) or not self.plant_ticks < ks[0]:
+            return
+        u = np.zeros(2)
+        for m in self.motors.values():
+            u[m.side] = self._sign_of[m.id] * m.tau
+        if self.plant.finished:
+            self.plant.reset()  # the recording ran out: the wearer starts it again
+        self.plant.write(u)
+        fr = self.plant.read()
+        if fr is not None:
+            self._plant_state(fr)
+        self.plant_ticks += 1
+        for m in self.motors.values():
+            m.temperature += self.dt * (self.heat * m.tau * m.tau - (m.temperature - self.ambient_c) / self.tau_th)
+            self._reply(m, m.commands - 1)
+
+    def _reply(self, m: SimMotor, k: int) -> None:
+        """The reply to the motor's command ``k``, as the injected faults make it."""
         while m.held and m.held[0][0] <= k:  # late replies due now go first
             self._send(m.held.pop(0)[1])
         active = [f for f in self.faults if f.active(m.id, k)]
