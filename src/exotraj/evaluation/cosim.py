@@ -140,6 +140,7 @@ class CosimResult:
     dt: float
     metrics: dict = field(default_factory=dict)
     summary: dict = field(default_factory=dict)  # the loop's run summary
+    pred_age: np.ndarray | None = None  # (T,) age of the reference each tick (NaN: none)
 
 
 def trial_from_recording(recording: np.ndarray, timing: Timing, name: str = "recording"):
@@ -202,10 +203,12 @@ def simulate(recording, controller: str, timing: Timing, cfg: CosimConfig = Cosi
     n = dev.n
     res = CosimResult(controller=controller, plant=dev.plant.name, predictor=pname, recording=rec[:n],
                       state=dev.state[:n], u_exo=dev.u_exo[:n], u_human=dev.u_human[:n], dt=timing.dt,
-                      summary=summary)
-    if summary.get("fault"):
-        raise ConfigError(f"co-simulation ({controller}, plant {dev.plant.name}, {pname}) faulted: {summary['fault']}")
+                      summary=summary, pred_age=lp.recorder.table()[:n, lp.recorder.col["pred_age"]])
     res.metrics = run_metrics(res, cfg.hf_cutoff_hz)
+    # a safety fault (say the simulated hip leaving the sensor range) faded the torque out: the run
+    # still completes, and the table reports the share of runs that faulted
+    res.metrics["safety_fault"] = 1.0 if summary.get("fault") else 0.0
+    res.metrics["fault_tick"] = float(summary["safety_events"][0]["tick"]) if summary.get("fault") else math.nan
     return res
 
 
@@ -328,6 +331,7 @@ TABLE_COLUMNS = (
     ("human_rms_Nm", "human RMS (N m)", 2),
     ("human_rms_saving_pct", "human RMS saving (%)", 1),
     ("human_abs_mean_saving_pct", "human mean abs saving (%)", 1),
+    ("safety_fault", "runs with a safety fault", 2),
 )
 
 
