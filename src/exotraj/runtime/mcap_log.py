@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from exotraj.errors import ExotrajError
 from exotraj.timing import Timing
 
 SAFETY_NAMES = ("ok", "hold", "fading", "fault")
@@ -49,8 +50,6 @@ def require_mcap():
     try:
         import mcap  # noqa: F401
     except ModuleNotFoundError:
-        from exotraj.errors import ExotrajError
-
         raise ExotrajError("MCAP logs need the mcap package: pip install 'exotraj'  (mcap==1.6.0)") from None
 
 
@@ -285,11 +284,17 @@ class McapProcessWriter:
         child.close()
         if not self._conn.poll(start_timeout_s):
             self._proc.kill()
-            raise OSError(f"{self.path}: the MCAP writer process did not start within {start_timeout_s:.0f} s")
-        status, err = self._conn.recv()
+            raise ExotrajError(f"{self.path}: the MCAP writer process did not start within {start_timeout_s:.0f} s")
+        try:
+            status, err = self._conn.recv()
+        except EOFError:
+            self._proc.join(5)
+            raise ExotrajError(f"{self.path}: the MCAP writer process exited at start (exit code {self._proc.exitcode}; "
+                          "a script that starts the run needs an `if __name__ == '__main__':` guard, since the "
+                          "writer process is spawned)") from None
         if status != "ready":
             self._proc.join(5)
-            raise OSError(f"{self.path}: cannot write the MCAP log ({err})")
+            raise ExotrajError(f"{self.path}: cannot write the MCAP log ({err})")
 
     def attach(self, loop) -> None:
         self.extras = LoopExtras(loop)
