@@ -135,6 +135,13 @@ def fit_one(name: str, P, split, prep_cfg, args, out_dir: Path | None, timing=No
     from exotraj.models.train import fit_normalizer, seed_everything, train_predictor
 
     timing = timing or _timing(getattr(args, "obs_steps", None))
+    init = getattr(args, "init_from", None)
+    if init:  # fine-tuning: the parent's architecture and timing (models/finetune.py)
+        from exotraj.models.finetune import parent_config
+
+        _, _, pconf, ptiming = parent_config(init, name)
+        timing = ptiming if getattr(args, "obs_steps", None) is None else timing
+        overrides = dict(pconf, **(overrides or {}))
     tcfg = train_config(args)
     train_ws = WindowSet(P, split.train, timing, stride=1)
     val_ws = WindowSet(P, split.val, timing, stride=5)
@@ -143,13 +150,18 @@ def fit_one(name: str, P, split, prep_cfg, args, out_dir: Path | None, timing=No
     seed_everything(tcfg.seed)
     model = build_predictor(name, args.preset, timing, prep_cfg.feature_names, fit_normalizer(train_ws),
                             **(overrides or {}))
+    if init:
+        from exotraj.models.finetune import init_from
+
+        extra = dict(extra or {}, parent=init_from(model, init, freeze_encoder=getattr(args, "freeze_encoder", False),
+                                                   refit_normalization=getattr(args, "refit_normalization", False)))
     ex = {"preprocess": prep_cfg.to_dict(), "dataset": getattr(args, "dataset", None),
           "train_subjects": list(split.train_subjects), "split_seed": getattr(args, "split_seed", 0),
           "test_subjects": sorted({P[s.trial].trial.subject for s in split.test.get("crosssub", [])}),
           "split_segments": split_record(P, split)}
     ex.update(extra or {})
     summary = train_predictor(model, train_ws, val_ws, tcfg, out_dir, extra=ex, resume=resume,
-                              progress=not getattr(args, "no_progress", False), log=log)
+                              progress=not getattr(args, "no_progress", False), log=log, start_eval=bool(init))
     if model.is_flow and len(val_ws):
         from exotraj.models.evaluate import calibrate_spread
         from exotraj.models.registry import update_saved
@@ -678,6 +690,13 @@ def register(sub) -> None:
     add_budget_args(p)
     p.add_argument("--out", required=True, help="run folder (model.pt, train_log.json)")
     p.add_argument("--resume", action="store_true", help="continue the run saved in --out")
+    g = p.add_argument_group("fine-tuning")
+    g.add_argument("--init-from", default=None, metavar="RUN_DIR",
+                   help="start from this run's weights (same architecture; another feature list transfers the trunk)")
+    g.add_argument("--freeze-encoder", action="store_true", help="with --init-from: train only past the encoder")
+    g.add_argument("--refit-normalization", action="store_true",
+                   help="with --init-from: normalisation (and the anchored head's linear part) from the new data "
+                        "(default: the parent's)")
     p.set_defaults(func=cmd_train)
 
     def eval_opts(q):

@@ -249,9 +249,11 @@ def _closed_form_done(model, val_ws, cfg, out_dir, extra, head_info, log) -> dic
 
 def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | None, cfg: TrainConfig,
                     out_dir: str | Path | None = None, extra: dict | None = None, resume: bool = False,
-                    progress: bool = True, log=None) -> dict:
+                    progress: bool = True, log=None, start_eval: bool = False) -> dict:
     """Train ``model`` in place; returns a summary. Writes ``out_dir/model.pt`` (best weights by
-    validation, plus the last training state for resume) and ``out_dir/train_log.json``."""
+    validation, plus the last training state for resume) and ``out_dir/train_log.json``.
+    ``start_eval``: score the starting weights first (step 0) and keep them as the best state until
+    training beats them (fine-tuning: the first evaluation is the parent's)."""
     if len(train_ws) == 0:
         raise ExotrajError("no training windows: the training segments are shorter than T_o + T_p")
     torch.set_num_threads(cfg.num_threads or os.cpu_count() or 1)
@@ -343,6 +345,11 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
         save_predictor(model, out, dict(extra, train_state=ts, best_step=best_step, best_val=best_val))
         model.load_state_dict(live)
 
+    if start_eval and not resume and len(vrows):
+        v0 = validation_loss(model, val_ws, vrows, device)
+        history.append({"step": 0, "train_loss": None, "val_loss": v0, "lr": 0.0, "elapsed_s": 0.0})
+        best_val, best_step = v0, 0
+        best_state = {k: t.detach().clone() for k, t in model.state_dict().items()}
     bar = None
     if progress and rank == 0:
         from tqdm import tqdm

@@ -1,0 +1,165 @@
+"""Fine-tuning: start a predictor from a trained run's weights (``exotraj train --init-from``).
+
+The new model must have the parent's architecture: the same predictor, the same timing and the
+same config, apart from settings that only shape training (:data:`TRAINING_ONLY`). What is
+taken from the parent:
+
+- **Same feature list**: every weight and buffer. The normalisation stays the parent's unless
+  ``refit_normalization`` (then the feature and target statistics are the new data's).
+- **Another feature list** (``on_feature_change="transfer"``): the trunk only. The input layers
+  (every tensor whose shape depends on the number of input channels, found by building the same
+  architecture with one channel more) keep their fresh initialisation, the feature statistics are
+  the new data's, and the anchored head's linear part is refitted. ``"refuse"`` raises instead.
+
+The anchored head's closed-form linear part (``W z + b`` and the per-step scale ``s``, see
+:mod:`exotraj.models.head`) is kept from the parent by default: the network's output is the
+remainder of *that* linear prediction, so refitting it would move the starting point away from
+the parent's predictions (the first evaluation would no longer be the parent's). It is refitted
+on the new data -- by :func:`exotraj.models.train.train_predictor`, which fits it whenever its
+ridge strength ``lam`` is 0 -- when the feature list differs, when the normalisation is refitted
+(its inputs are normalised features) or when ``refit_head`` is asked for.
+
+``freeze_encoder`` stops the gradient of the observation encoder (patch embedding and encoder
+layers; the LSTM / TCN trunk of the regressors); re-initialised input layers stay trainable.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from exotraj.data.normalize import Normalizer
+from exotraj.errors import ExotrajError
+from exotraj.models.base import Predictor
+from exotraj.models.registry import build_predictor, read_payload
+from exotraj.timing import Timing
+
+#: config keys that change how a model is trained or sampled, not its weights' meaning
+TRAINING_ONLY = frozenset({"nfe", "dropout", "consistency", "temperature", "lambdas", "fit_windows", "t_loc",
+                           "t_scale", "alpha"})
+#: state-dict prefixes of the observation encoder, per network family
+ENCODER_PREFIXES = ("net.embed.", "net.enc.", "net.enc_norm.", "embed.", "lstm.", "blocks.")
+_NORM_KEYS = ("feat_mean", "feat_std", "targ_mean", "targ_std")
+_FEATURE_CHANGES = ("transfer", "refuse")
+
+
+def parent_config(parent_run_dir: str | Path, name: str | None = None) -> tuple[str, str | None, dict, Timing]:
+    """The parent's predictor name, preset, config dict and timing: what a fine-tuned model is built
+    with; refuses a parent that is not a ``name`` model (when given)."""
+    p = read_payload(parent_run_dir)
+    if name is not None and p["name"] != name:
+        raise ExotrajError(f"--init-from {parent_run_dir}: the parent is a {p['name']!r} model, this run trains "
+                           f"{name!r}; fine-tuning needs the same architecture (pass --model {p['name']})")
+    return p["name"], p.get("preset"), dict(p["config"]), Timing.from_dict(p["timing"])
+
+
+def input_keys(model: Predictor) -> set[str]:
+    """State-dict keys whose shape depends on the number of input channels: the input layers,
+    the feature statistics and the anchored head's linear part."""
+    probe = build_predictor(model.name, model.preset or "cpu", model.timing,
+                            tuple(model.feature_names) + ("probe_extra_channel",), None,
+                            **model.config.to_dict())
+    mine, other = model.state_dict(), probe.state_dict()
+    return {k for k, v in mine.items() if k not in other or tuple(other[k].shape) != tuple(v.shape)}
+
+
+def _check_architecture(model: Predictor, payload: dict, where: str) -> None:
+    if payload["name"] != model.name:
+        raise ExotrajError(f"{where}: the parent is a {payload['name']!r} model, this run trains {model.name!r}; "
+                           f"fine-tuning needs the same architecture (pass --model {payload['name']})")
+    if Timing.from_dict(payload["timing"]) != model.timing:
+        raise ExotrajError(f"{where}: the parent's timing {payload['timing']} differs from this run's "
+                           f"{model.timing.to_dict()}; fine-tuning needs the same T_o and T_p")
+    mine, theirs = model.config.to_dict(), dict(payload["config"])
+    diff = sorted(k for k in set(mine) | set(theirs)
+                  if k not in TRAINING_ONLY and _norm(mine.get(k)) != _norm(theirs.get(k)))
+    if diff:
+        shown = ", ".join(f"{k}: parent {theirs.get(k)!r}, here {mine.get(k)!r}" for k in diff)
+        raise ExotrajError(f"{where}: the architecture differs from the parent's ({shown}); fine-tuning needs "
+                           f"the same architecture (drop the --set/--preset that changes it)")
+
+
+def _norm(v):
+    return list(v) if isinstance(v, tuple) else v
+
+
+def _normalizer_from(model: Predictor) -> Normalizer:
+    return Normalizer(*(getattr(model, k).detach().cpu().numpy().astype(np.float64) for k in _NORM_KEYS))
+
+
+def init_from(model: Predictor, parent_run_dir: str | Path, *, freeze_encoder: bool = False,
+              refit_normalization: bool = False, refit_head: bool = False,
+              on_feature_change: str = "transfer") -> dict:
+    """Load the parent's weights into ``model`` (in place) and return the parent record for the
+    checkpoint's ``extra["parent"]``.
+
+    ``model`` is built for the new data: its feature list and its normaliser (fitted on the new
+    training windows) are the ones used when they cannot or should not be the parent's.
+    """
+    if on_feature_change not in _FEATURE_CHANGES:
+        raise ExotrajError(f"on_feature_change must be one of {_FEATURE_CHANGES}, got {on_feature_change!r}")
+    where = f"--init-from {parent_run_dir}"
+    payload = read_payload(parent_run_dir)
+    _check_architecture(model, payload, where)
+    parent_feats = tuple(payload["feature_names"])
+    same_features = parent_feats == tuple(model.feature_names)
+    if not same_features and on_feature_change == "refuse":
+        missing = [c for c in parent_feats if c not in model.feature_names]
+        added = [c for c in model.feature_names if c not in parent_feats]
+        raise ExotrajError(f"{where}: the parent was trained on other input channels (parent lacks "
+                           f"{added or 'none'}, this run lacks {missing or 'none'}; parent features "
+                           f"{list(parent_feats)}); refusing to transfer only the trunk")
+    state = dict(payload["state_dict"])
+    state.setdefault("spread_scale", torch.ones(4))
+    mine = model.state_dict()
+    fresh = {k: v.clone() for k, v in mine.items()}
+    skip = set() if same_features else input_keys(model)
+    head_keys = {k for k in mine if k.startswith("anchor_head.")}
+    refit_lin = model.anchor_head is not None and (refit_head or refit_normalization or not same_features)
+    load = {}
+    for k, v in mine.items():
+        if k in skip:
+            continue
+        if k not in state or tuple(state[k].shape) != tuple(v.shape):
+            raise ExotrajError(f"{where}: the parent's weights do not fit this model ({k}: parent "
+                               f"{None if k not in state else list(state[k].shape)}, here {list(v.shape)})")
+        load[k] = state[k]
+    merged = dict(fresh, **load)
+    if refit_normalization or not same_features:
+        # the new data's feature statistics; the target ones too when asked for
+        for k in ("feat_mean", "feat_std") + (("targ_mean", "targ_std") if refit_normalization else ()):
+            merged[k] = fresh[k]
+    if refit_lin:
+        for k in head_keys:
+            merged[k] = fresh[k]  # zeros, lam = 0: train_predictor refits it in closed form
+    model.load_state_dict(merged)
+    model.normalizer = _normalizer_from(model)
+    frozen = []
+    if freeze_encoder:
+        for name, prm in model.named_parameters():
+            if name.startswith(ENCODER_PREFIXES) and name not in skip:
+                prm.requires_grad_(False)
+                frozen.append(name)
+        if not frozen:
+            raise ExotrajError(f"{where}: --freeze-encoder: {model.name} has no encoder parameters to freeze")
+    extra = payload.get("extra") or {}
+    return {"run_dir": str(Path(parent_run_dir).resolve()), "git_commit": payload.get("git_commit"),
+            "model": payload["name"], "dataset": extra.get("dataset"),
+            "train_subjects": list(extra.get("train_subjects") or []),
+            "feature_names": list(parent_feats), "same_features": same_features,
+            "reinitialised": sorted(k for k in skip if k in dict(model.named_parameters())),
+            "normalization": "refit" if refit_normalization else ("parent targets, new features"
+                                                                   if not same_features else "parent"),
+            "linear_head": "refit" if refit_lin else "parent", "frozen": frozen,
+            "best_val_parent": payload.get("extra", {}).get("best_val")}
+
+
+def build_finetune(parent_run_dir: str | Path, feature_names, normalizer: Normalizer | None, **options):
+    """A model with the parent's architecture for ``feature_names``, initialised from the parent;
+    returns ``(model, parent record)``."""
+    name, preset, conf, timing = parent_config(parent_run_dir)
+    model = build_predictor(name, preset or "cpu", timing, tuple(feature_names), normalizer, **conf)
+    model.nfe = int(read_payload(parent_run_dir).get("nfe", model.nfe))
+    return model, init_from(model, parent_run_dir, **options)

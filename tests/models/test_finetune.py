@@ -1,0 +1,131 @@
+"""Fine-tuning: starts from the parent's weights, records the parent, transfers the trunk or refuses."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from exotraj.errors import ExotrajError
+from exotraj.models.finetune import build_finetune, init_from, input_keys
+from exotraj.models.registry import build_predictor, load_predictor, read_payload
+from exotraj.models.train import TrainConfig, fit_normalizer, train_predictor, validation_loss, val_rows
+
+from helpers import FEATURES, TIMING, TINY, sinusoid_trials, windows
+
+HIPS = FEATURES[:4]
+
+
+def _parent(tmp_path, name="fastfm", feats=FEATURES, steps=30):
+    P = sinusoid_trials(3, seed=0)
+    ws = windows(P, frac=(0.0, 0.8))
+    model = build_predictor(name, "cpu", TIMING, feats, fit_normalizer(ws), **TINY[name])
+    train_predictor(model, ws, windows(P, frac=(0.8, 1.0), stride=3),
+                    TrainConfig(max_steps=steps, batch_size=16, val_every=10, warmup_steps=2, ema=0.0),
+                    tmp_path / "parent", extra={"dataset": "synthetic", "train_subjects": ["S00", "S01", "S02"]},
+                    progress=False)
+    return tmp_path / "parent", P
+
+
+def _new_data(seed=7):
+    """Another 'device': other frequencies and offsets, so its normalisation differs."""
+    P = sinusoid_trials(2, seed=seed)
+    for p in P:
+        p.features[:, :2] += 0.1
+        p.targets[:, :2] += 0.1
+    return P
+
+
+@pytest.mark.parametrize("name", ["fastfm", "tcn"])
+def test_first_evaluation_equals_parent(tmp_path, name):
+    parent_dir, _ = _parent(tmp_path, name)
+    parent = load_predictor(parent_dir)
+    Q = _new_data()
+    tr, va = windows(Q, frac=(0.0, 0.7)), windows(Q, frac=(0.75, 1.0), stride=3)
+    model, rec = build_finetune(parent_dir, FEATURES, fit_normalizer(tr))
+    obs, _ = va.gather(np.arange(len(va)))
+    np.testing.assert_allclose(model.predict(obs), parent.predict(obs), rtol=0, atol=1e-6)
+    v_parent = validation_loss(parent, va, val_rows(va, 2048), torch.device("cpu"))
+    s = train_predictor(model, tr, va, TrainConfig(max_steps=5, batch_size=8, val_every=5, warmup_steps=1),
+                        tmp_path / "child", extra={"parent": rec}, progress=False, start_eval=True)
+    first = s["history"][0]
+    assert first["step"] == 0 and first["val_loss"] == pytest.approx(v_parent, rel=1e-6)
+    # the start counts as a candidate: the saved model is never worse on validation than the parent
+    assert s["best_val"] <= v_parent + 1e-9
+    saved = read_payload(tmp_path / "child")["extra"]["parent"]
+    assert saved["run_dir"] == str(parent_dir.resolve())
+    assert saved["dataset"] == "synthetic" and saved["train_subjects"] == ["S00", "S01", "S02"]
+    assert "git_commit" in saved and saved["linear_head"] == "parent" and saved["normalization"] == "parent"
+
+
+def test_keeps_parent_normalization_unless_refit(tmp_path):
+    parent_dir, _ = _parent(tmp_path)
+    parent = load_predictor(parent_dir)
+    Q = _new_data()
+    norm = fit_normalizer(windows(Q))
+    kept, _ = build_finetune(parent_dir, FEATURES, norm)
+    assert torch.equal(kept.feat_mean, parent.feat_mean) and torch.equal(kept.targ_std, parent.targ_std)
+    np.testing.assert_allclose(kept.normalizer.feat_mean, parent.feat_mean.numpy())
+    refit, rec = build_finetune(parent_dir, FEATURES, norm, refit_normalization=True)
+    np.testing.assert_allclose(refit.feat_mean.numpy(), norm.feat_mean, rtol=1e-6)
+    # the linear part reads normalised inputs: it is cleared for the closed-form refit
+    assert float(refit.anchor_head.lam) == 0.0 and rec["linear_head"] == "refit"
+    # the network weights are still the parent's
+    psd = parent.state_dict()
+    assert all(torch.equal(v, psd[k]) for k, v in refit.state_dict().items() if k.startswith("net."))
+
+
+def test_other_features_transfer_trunk_reinit_inputs(tmp_path):
+    parent_dir, _ = _parent(tmp_path)
+    parent = load_predictor(parent_dir)
+    Q = _new_data()
+    hips = [type(p)(trial=p.trial, features=p.features[:, :4].copy(), targets=p.targets) for p in Q]
+    model, rec = build_finetune(parent_dir, HIPS, fit_normalizer(windows(hips)))
+    keys = input_keys(model)
+    assert any(k.startswith("net.embed.mlp.0") for k in keys)
+    psd, msd = parent.state_dict(), model.state_dict()
+    for k, v in msd.items():
+        if k in keys or k.startswith("anchor_head.") or k in ("feat_mean", "feat_std"):
+            continue
+        assert torch.equal(v, psd[k]), k  # the trunk is the parent's
+    assert rec["same_features"] is False and rec["linear_head"] == "refit" and rec["reinitialised"]
+    assert float(model.anchor_head.lam) == 0.0
+    # it trains (the head is refitted first) and predicts with 4 inputs
+    s = train_predictor(model, windows(hips, frac=(0, 0.7)), windows(hips, frac=(0.75, 1), stride=3),
+                        TrainConfig(max_steps=3, batch_size=8, val_every=3, warmup_steps=1), None, progress=False,
+                        start_eval=True)
+    assert s["linear_fit"] is not None and float(model.anchor_head.lam) > 0
+    obs, _ = windows(hips).gather([0, 1])
+    assert model.predict(obs).shape == (2, TIMING.pred_steps, 4)
+
+
+def test_refusals(tmp_path):
+    parent_dir, _ = _parent(tmp_path)
+    Q = _new_data()
+    hips = [type(p)(trial=p.trial, features=p.features[:, :4].copy(), targets=p.targets) for p in Q]
+    m = build_predictor("fastfm", "cpu", TIMING, HIPS, fit_normalizer(windows(hips)), **TINY["fastfm"])
+    with pytest.raises(ExotrajError, match=r"other input channels.*refusing"):
+        init_from(m, parent_dir, on_feature_change="refuse")
+    other = build_predictor("fastfm", "cpu", TIMING, FEATURES, None, **dict(TINY["fastfm"], d_model=32))
+    with pytest.raises(ExotrajError, match=r"architecture differs.*d_model: parent 16, here 32"):
+        init_from(other, parent_dir)
+    tcn = build_predictor("tcn", "cpu", TIMING, FEATURES, None, **TINY["tcn"])
+    with pytest.raises(ExotrajError, match=r"parent is a 'fastfm' model.*--model fastfm"):
+        init_from(tcn, parent_dir)
+    with pytest.raises(ExotrajError, match=r"no saved model"):
+        init_from(tcn, tmp_path / "nowhere")
+
+
+def test_freeze_encoder(tmp_path):
+    parent_dir, _ = _parent(tmp_path)
+    Q = _new_data()
+    model, rec = build_finetune(parent_dir, FEATURES, fit_normalizer(windows(Q)), freeze_encoder=True)
+    enc0 = {k: v.clone() for k, v in model.state_dict().items() if k.startswith(("net.embed.", "net.enc."))}
+    dec0 = {k: v.clone() for k, v in model.state_dict().items() if k.startswith("net.dec.")}
+    assert rec["frozen"] and all(k.startswith(("net.embed.", "net.enc")) for k in rec["frozen"])
+    train_predictor(model, windows(Q, frac=(0, 0.7)), windows(Q, frac=(0.75, 1), stride=3),
+                    TrainConfig(max_steps=5, batch_size=8, val_every=100, warmup_steps=1, ema=0.0, lr=1e-2), None,
+                    progress=False)
+    sd = model.state_dict()
+    assert all(torch.equal(sd[k], v) for k, v in enc0.items())
+    assert any(not torch.equal(sd[k], v) for k, v in dec0.items())

@@ -1,0 +1,74 @@
+"""`exotraj train --init-from` and `--features hips-only` through the CLI (synthetic data)."""
+
+import argparse
+import json
+import sys
+
+import torch
+
+from exotraj.commands import models as model_commands
+from exotraj.errors import ExotrajError
+from exotraj.models.registry import load_predictor, read_payload
+
+
+def main(argv):
+    parser = argparse.ArgumentParser(prog="exotraj")
+    model_commands.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ExotrajError as e:
+        print(f"exotraj: error: {e}", file=sys.stderr)
+        return 2
+
+
+BASE = ["--obs-steps", "50", "--max-steps", "6", "--batch-size", "8", "--val-every", "3", "--threads", "1",
+        "--no-progress", "--dataset", "synthetic"]
+FLOW = ["--set", "d_model=16", "--set", "n_heads=2", "--set", "enc_layers=1", "--set", "dec_layers=1",
+        "--set", "d_ff=32"]
+
+
+def test_init_from_cli_records_parent_and_transfers(tmp_path, capsys):
+    parent = tmp_path / "parent"
+    assert main(["train", "--model", "fastfm", "--train-subjects", "S01,S02", "--out", str(parent),
+                 *BASE, *FLOW]) == 0
+    # same features, frozen encoder: starts from the parent (step 0 = the parent on this validation block)
+    child = tmp_path / "child"
+    assert main(["train", "--model", "fastfm", "--train-subjects", "S03", "--out", str(child), *BASE,
+                 "--init-from", str(parent), "--freeze-encoder"]) == 0
+    log = json.loads((child / "train_log.json").read_text())
+    assert log["history"][0]["step"] == 0
+    rec = read_payload(child)["extra"]["parent"]
+    assert rec["run_dir"] == str(parent.resolve()) and rec["train_subjects"] == ["S01", "S02"]
+    assert rec["dataset"] == "synthetic" and rec["frozen"]
+    p, c = load_predictor(parent).state_dict(), load_predictor(child).state_dict()
+    assert all(torch.equal(c[k], p[k]) for k in p if k.startswith(("net.embed.", "net.enc.")))
+    # hips-only from a kang-1imu parent: the trunk transfers, the input layer is new
+    hips = tmp_path / "hips"
+    assert main(["train", "--model", "fastfm", "--features", "hips-only", "--train-subjects", "S03",
+                 "--out", str(hips), *BASE, "--init-from", str(parent)]) == 0
+    m = load_predictor(hips)
+    assert m.n_features == 4 and read_payload(hips)["extra"]["parent"]["linear_head"] == "refit"
+    # another architecture or model is refused with the reason
+    assert main(["train", "--model", "fastfm", "--train-subjects", "S03", "--out", str(tmp_path / "x"), *BASE,
+                 "--init-from", str(parent), "--set", "d_model=32"]) == 2
+    assert "architecture differs" in capsys.readouterr().err
+    assert main(["train", "--model", "tcn", "--train-subjects", "S03", "--out", str(tmp_path / "y"), *BASE,
+                 "--init-from", str(parent)]) == 2
+    assert "parent is a 'fastfm' model" in capsys.readouterr().err
+
+
+def test_hips_only_in_train_and_compare(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert main(["train", "--model", "linear", "--features", "hips-only", "--train-subjects", "S01",
+                 "--out", str(run), *BASE]) == 0
+    assert load_predictor(run).feature_names == ("hip_flexion_angle_l_rad", "hip_flexion_angle_r_rad",
+                                                 "hip_flexion_velocity_bd_l_rad_s", "hip_flexion_velocity_bd_r_rad_s")
+    out = tmp_path / "cmp.json"
+    assert main(["compare", "--features", "hips-only", "--models", "linear,fastfm", "--train-subjects", "S01",
+                 "--test-subjects", "S02", "--out", str(tmp_path / "runs"), "--json", str(out),
+                 "--max-windows", "20", "--latency-n", "3", *BASE, *FLOW]) == 0
+    res = json.loads(out.read_text())
+    assert res  # both models trained and scored on 4 hip channels
+    for r in (tmp_path / "runs").glob("*/model.pt"):
+        assert read_payload(r.parent)["feature_names"][2] == "hip_flexion_velocity_bd_l_rad_s"
