@@ -234,6 +234,37 @@ def test_imu_from_a_second_source_merged(rig, gait_trial):
     assert s["device"]["imu"]["samples"] == 600 and s["device"]["imu"]["stale_frames"] == 0
 
 
+def test_imu_source_going_silent_is_a_fault(rig, gait_trial):
+    r = rig()
+    replay = ReplayDevice([gait_trial], loop=True)
+
+    class Silent:  # an IMU link that stops sending at read 800
+        channel_names = replay.channel_names
+        finished = False
+        n = 0
+
+        def open(self):
+            pass
+
+        def close(self):
+            pass
+
+        def stats(self):
+            return {}
+
+        def read(self):
+            self.n += 1
+            return replay.read() if self.n < 800 else None
+
+    dev = ImuMerge(r.dev, Silent(), channels=imu_channels("pelvis"))
+    s, lp = _loop(dev, duration_s=5.0, predictor=ExtrapolatingPredictor(Timing(), latency_s=0.004))
+    ev = s["safety_events"]
+    assert ev and ev[0]["reason"].startswith("imu_stale")
+    assert 800 <= ev[0]["tick"] <= 800 + 5  # 20 ms of ticks
+    tq = _torque(lp)
+    assert np.abs(tq[ev[0]["tick"] - 1]).max() > 0.5 and np.all(tq[ev[0]["tick"] + 20:] == 0.0)
+
+
 def test_open_without_motors_and_bad_config(request):
     bus = can.Bus(interface="virtual", channel=f"can-{request.node.name}")
     dev = CanDevice(CanDeviceConfig(open_timeout_s=0.2), bus=bus)

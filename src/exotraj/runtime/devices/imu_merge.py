@@ -4,19 +4,21 @@ The motor device (CAN) paces the loop; every ``read`` also takes whatever the IM
 (``tcp:...``, or ``replay:...`` which gives one sample per read) into a small ring, stamped with
 the host's monotonic clock on arrival, and the frame gets the latest IMU sample stamped no later
 than the motor frame. Host stamps, not the devices' own: the two devices' clocks are unrelated
-(a microcontroller's counter, a recording's sample times, the host's receive time). An IMU sample
-older than ``max_age_s`` (or none yet) is a fault (``imu_stale``) reported with the motor
-device's faults; the last IMU values are held meanwhile.
+(a microcontroller's counter, a recording's sample times, the host's receive time). No new IMU
+sample for more than ``max_age_s`` worth of ticks (or none yet) is a fault (``imu_stale``)
+reported with the motor device's faults; the last IMU values are held meanwhile.
 """
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
 
 from exotraj.errors import ExotrajError
 from exotraj.runtime.devices.base import SensorFrame
+from exotraj.timing import Timing
 
 
 class ImuMerge:
@@ -43,6 +45,9 @@ class ImuMerge:
         self._frame = SensorFrame(0, 0.0, self._values, self.channel_names)
         self._last = np.full(len(self.extra), np.nan)
         self.max_age_s = max_age_s
+        rate = self.sample_rate_hz or 1.0 / Timing().dt
+        self._max_age_reads = max(1, int(math.ceil(max_age_s * rate - 1e-9)))
+        self._reads_since = 0
         self.reads_per_tick = max(1, int(reads_per_tick))
         self._fault_sent = False
         self._faults: list[str] = []
@@ -63,8 +68,10 @@ class ImuMerge:
             np.take(f.values, self._idx, out=self._ring_v[j])
             self._w += 1
             self.imu_samples += 1
+            self._reads_since = 0
 
     def read(self) -> SensorFrame | None:
+        self._reads_since += 1
         self._take_imu()
         fr = self.motors.read()
         if fr is None:
@@ -73,11 +80,10 @@ class ImuMerge:
         ok = self._ring_t <= t + 1e-6
         if ok.any():
             j = int(np.argmax(np.where(ok, self._ring_t, -np.inf)))
-            age = t - self._ring_t[j]
             self._last[:] = self._ring_v[j]
-        else:
-            age = np.inf
-        if age > self.max_age_s:
+        # Staleness in reads (ticks), not seconds: a host stall inside this read must not make
+        # the sample just taken look old.
+        if not ok.any() or self._reads_since > self._max_age_reads:
             self.stale_frames += 1
             if not self._fault_sent:
                 self._fault_sent = True
