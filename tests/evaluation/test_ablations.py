@@ -67,6 +67,18 @@ def test_uv_ratio_command_from_control_json(tmp_path, capsys):
           "meta": {"trials": ["a/b"], "reference": "true future"}}
     (tmp_path / "control.json").write_text(json.dumps(ce))
     out = tmp_path / "uv.json"
-    assert main(["ablation", "uv-ratio", "--from-json", str(tmp_path / "control.json"), "--json", str(out)]) == 0
+    assert main(["ablate", "uv-ratio", "--from-json", str(tmp_path / "control.json"), "--json", str(out)]) == 0
     res = json.loads(out.read_text())
     assert res["ablation"] == "uv-ratio" and len(res["results"]) == 3 and "20:1" in capsys.readouterr().out
+
+
+def test_ablation_cache_is_keyed_by_data_and_budget(data, tmp_path):
+    from dataclasses import replace
+
+    logs = []
+    ab.train_or_load(data, tmp_path, 40, 1.0, TINY, log=logs.append)
+    ab.train_or_load(data, tmp_path, 40, 1.0, TINY, log=logs.append)
+    assert any(m.startswith("reusing") for m in logs)
+    logs.clear()
+    ab.train_or_load(data, tmp_path, 40, 1.0, replace(TINY, max_steps=6), log=logs.append)
+    assert any("retraining" in m for m in logs) and not any(m.startswith("reusing") for m in logs)

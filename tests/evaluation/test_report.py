@@ -57,7 +57,7 @@ def test_step_list_and_only(tmp_path):
         run_report(cfg, only=["nope"], figures=False)
     logs = []
     assert run_report(cfg, list_only=True, log=logs.append) == 0
-    assert any(m.startswith("ablation_usage_steps: exotraj ablation usage-steps") for m in logs)
+    assert any(m.startswith("ablation_usage_steps: exotraj ablate usage-steps") for m in logs)
 
 
 def test_import_of_a_finished_result(tmp_path):

@@ -743,8 +743,11 @@ def register(sub) -> None:
     p.add_argument("--png", required=True)
     p.set_defaults(func=cmd_plot)
 
-    p = sub.add_parser("ablate", help="ablations: nfe, obs-steps")
+    p = sub.add_parser("ablate", help="ablations: nfe, obs-steps, usage-steps, horizon, alpha, uv-ratio")
     asub = p.add_subparsers(dest="ablation", metavar="ABLATION")
+    from exotraj.commands.report import add_ablation_commands
+
+    add_ablation_commands(asub)
     q = asub.add_parser("nfe", help="accuracy and latency of a flow model vs NFE")
     q.add_argument("run_dir")
     add_data_args(q, subjects=True)

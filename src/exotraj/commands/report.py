@@ -50,11 +50,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.set_defaults(func=cmd_cosim)
 
     # ---- `exotraj report` (the lead adds it here: register its parser below this line) ----
-    register_ablation(sub)
     register_report(sub)
 
 
-# -- `exotraj ablation ...` (paper appendix; T_o and NFE are `exotraj ablate obs-steps|nfe`) ---------
+# -- `exotraj ablate usage-steps|horizon|alpha|uv-ratio` (paper appendix) -----------------------------
 def _ablation_common(q: argparse.ArgumentParser, train: bool = True) -> None:
     q.add_argument("--dataset", default="synthetic", help="dataset reader (default synthetic; needs no --root)")
     q.add_argument("--root", default=None, help="dataset folder, e.g. ../shared/datasets/hipexo-kang")
@@ -74,11 +73,9 @@ def _ablation_common(q: argparse.ArgumentParser, train: bool = True) -> None:
         g.add_argument("--max-windows", type=int, default=3000)
 
 
-def register_ablation(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("ablation", help="appendix ablations: usage-steps (L, closed loop), horizon (T_p), "
-                                        "alpha (one-step loss weight), uv-ratio (MPC)")
-    p.set_defaults(func=lambda a: (p.print_help(), 2)[1])
-    asub = p.add_subparsers(dest="ablation_command", metavar="ABLATION")
+def add_ablation_commands(asub: argparse._SubParsersAction) -> None:
+    """The appendix ablations, as sub-commands of ``exotraj ablate`` (beside ``nfe`` and
+    ``obs-steps``): one command group for every ablation."""
     q = asub.add_parser("usage-steps", help="usage steps L in the 200 Hz loop on a replay (virtual clock), one "
                                             "T_p = 100 fast-FM model for every L: online ADE and S_rms")
     _ablation_common(q)

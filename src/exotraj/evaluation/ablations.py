@@ -1,4 +1,4 @@
-"""The paper's appendix ablations that ``exotraj ablate`` does not cover (``exotraj ablation ...``):
+"""The paper's appendix ablations (``exotraj ablate usage-steps|horizon|alpha|uv-ratio``):
 
 - ``usage_steps``: usage steps L measured in the closed loop (200 Hz runtime loop on a replay of
   held-out trials, virtual clock) with ONE model (fast FM, T_p = 100) so that L is the only
@@ -15,6 +15,8 @@ T_p = 100 model is the one the usage-steps ablation runs on.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import json
 import math
@@ -94,6 +96,16 @@ def run_name(pred_steps: int, alpha: float) -> str:
     return f"fastfm_tp{pred_steps}_a{alpha:g}"
 
 
+def cache_key(pred_steps: int, alpha: float, data: Data, budget: Budget) -> dict:
+    """Everything that decides an ablation model besides its folder name: a cached model is
+    reused only when its saved key equals this one (other data or budget: retrained)."""
+    import exotraj
+
+    return {"pred_steps": pred_steps, "alpha": float(alpha), "dataset": data.dataset, "root": str(data.root),
+            "train": list(data.train_subjects), "test": list(data.test_subjects),
+            "preprocess": data.prep.to_dict(), "budget": dataclasses.asdict(budget), "version": exotraj.__version__}
+
+
 def train_or_load(data: Data, runs_dir: Path, pred_steps: int = 40, alpha: float = 1.0,
                   budget: Budget = Budget(), progress: bool = False, log: Callable = print):
     """The fast-FM (cpu preset) model for (T_p, alpha), trained once into ``runs_dir`` and reused."""
@@ -102,9 +114,14 @@ def train_or_load(data: Data, runs_dir: Path, pred_steps: int = 40, alpha: float
     from exotraj.models.train import fit_normalizer, seed_everything, train_predictor
 
     run_dir = Path(runs_dir) / run_name(pred_steps, alpha)
+    key = json.loads(json.dumps(cache_key(pred_steps, alpha, data, budget), default=str))
+    key_file = run_dir / "cache_key.json"
     if (run_dir / "model.pt").exists() and (run_dir / "train_log.json").exists():
-        log(f"reusing {run_dir}")
-        return load_predictor(run_dir), run_dir
+        saved = json.loads(key_file.read_text()) if key_file.exists() else None
+        if saved == key:
+            log(f"reusing {run_dir}")
+            return load_predictor(run_dir), run_dir
+        log(f"{run_dir}: cached model was trained on other data or budget: retraining")
     timing = Timing(pred_steps=pred_steps, usage_steps=min(20, pred_steps), horizon=min(15, pred_steps - 2),
                     latency_steps=min(1, max(0, min(20, pred_steps) - min(15, pred_steps - 2) - 1)))
     train_ws = WindowSet(data.prepared, data.split.train, timing, stride=1)
@@ -119,6 +136,7 @@ def train_or_load(data: Data, runs_dir: Path, pred_steps: int = 40, alpha: float
     extra = {"preprocess": data.prep.to_dict(), "dataset": data.dataset, "train_subjects": list(data.train_subjects),
              "test_subjects": list(data.test_subjects), "split_seed": 0}
     train_predictor(model, train_ws, val_ws, tcfg, run_dir, extra=extra, progress=progress)
+    key_file.write_text(json.dumps(key, indent=1))
     return load_predictor(run_dir), run_dir
 
 
