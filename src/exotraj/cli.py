@@ -14,7 +14,7 @@ import sys
 from exotraj import __version__
 from exotraj.errors import ExotrajError
 
-COMMAND_MODULES = ("data", "demo", "models", "control", "runtime", "export", "report", "hardware")
+COMMAND_MODULES = ("data", "demo", "models", "control", "runtime", "export", "report", "hardware", "transfer")
 
 
 def build_parser() -> argparse.ArgumentParser:

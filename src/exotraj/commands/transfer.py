@@ -1,0 +1,93 @@
+"""``exotraj transfer``: a trained model on a new device, zero-shot, fine-tuned and from scratch
+per minutes of adaptation data (:mod:`exotraj.evaluation.transfer`)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from exotraj.errors import ConfigError
+
+
+def cmd_transfer(args) -> int:
+    from exotraj.commands.models import _csv, load_prepared, train_config
+    from exotraj.data.preprocess import PreprocessConfig
+    from exotraj.evaluation import transfer as T
+    from exotraj.models.registry import read_payload
+
+    payload = read_payload(args.source)
+    src_prep = payload.get("preprocess")
+    if not src_prep:
+        raise ConfigError(f"{args.source}: the model holds no pre-processing recipe (retrain it with this exotraj)")
+    adapt, test = _csv(args.adapt_subjects), _csv(args.test_subjects)
+    cfg = T.TransferConfig(adapt_minutes=tuple(_csv(args.adapt_minutes)), split=args.split,
+                           test_fraction=args.test_fraction, gap_s=args.gap_s, val_fraction=args.val_fraction,
+                           stride=args.stride, max_windows=args.max_windows, freeze_encoder=args.freeze_encoder,
+                           refit_normalization=args.refit_normalization, finetune_lr=args.finetune_lr)
+    subjects = sorted(set(adapt + test)) or None
+    P_src, _ = load_prepared(args.dataset, args.root, subjects=subjects, preprocess=src_prep)
+    adapt_prep = dict(src_prep)
+    if args.features:
+        adapt_prep["features"] = args.features
+    adapt_cfg = PreprocessConfig.from_dict(adapt_prep)
+    if adapt_cfg.feature_names == tuple(payload["feature_names"]):
+        P_new = P_src
+    else:
+        P_new, _ = load_prepared(args.dataset, args.root, subjects=subjects, preprocess=adapt_cfg.to_dict())
+    data = T.TransferData(source=P_src, adapt=P_new, features=adapt_cfg.feature_names,
+                          adapt_preprocess=adapt_cfg.to_dict(), dataset=args.dataset)
+    tcfg = train_config(args)
+    log = (lambda s: print(s, file=sys.stderr))
+    res = T.run_transfer(args.source, data, adapt, test, cfg, tcfg, args.out, log=log)
+    res["dataset"], res["root"] = args.dataset, args.root
+    res["command"] = " ".join(["exotraj"] + sys.argv[1:]) if sys.argv and "exotraj" in sys.argv[0] else None
+    table = T.markdown_table(res)
+    print(f"transfer {res['source']['model']} ({res['source']['run_dir']}) -> {args.dataset}: adapt on "
+          f"{', '.join(res['adapt_subjects'])}, test on {', '.join(res['test_subjects'])} ({res['split']}, "
+          f"{res['test_minutes']:.2f} min of test data)")
+    print(table)
+    if args.json:
+        T.write_json(res, args.json)
+    if args.markdown:
+        Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.markdown).write_text(table + "\n")
+    if args.png:
+        T.plot_learning_curve(res, args.png)
+    return 0
+
+
+def register(sub) -> None:
+    from exotraj.commands.models import add_budget_args
+
+    p = sub.add_parser("transfer", help="a trained model on a new device: zero-shot, fine-tuned, from scratch "
+                                        "per minutes of adaptation data")
+    p.add_argument("--source", required=True, metavar="RUN_DIR", help="the trained model's run folder")
+    p.add_argument("--dataset", default="exotraj", help="dataset reader name (default exotraj, the open format)")
+    p.add_argument("--root", default=None, help="dataset folder")
+    p.add_argument("--features", default=None,
+                   help="feature preset or channel list of the adapted models (default: the source's; another "
+                        "list transfers the trunk only)")
+    p.add_argument("--adapt-subjects", required=True, help="comma-separated adaptation subjects")
+    p.add_argument("--test-subjects", default=None, help="comma-separated test subjects (by-subject split)")
+    p.add_argument("--adapt-minutes", default="0,1,2,5",
+                   help="comma-separated minutes of adaptation data per adaptation subject, the first ones "
+                        "in recording order; 0 = zero-shot, 'all' = all of it (default 0,1,2,5)")
+    p.add_argument("--split", default="by-subject", choices=("by-subject", "by-time"),
+                   help="by-subject: test on other people; by-time: test on the adaptation subjects' last part")
+    p.add_argument("--test-fraction", type=float, default=0.4,
+                   help="by-time: the last share of each subject's recording that is tested (default 0.4)")
+    p.add_argument("--gap-s", type=float, default=5.0, help="by-time: seconds between adaptation and test data")
+    p.add_argument("--val-fraction", type=float, default=0.2,
+                   help="last share of the adaptation minutes held out for validation (default 0.2)")
+    p.add_argument("--freeze-encoder", action="store_true", help="fine-tune past the encoder only")
+    p.add_argument("--refit-normalization", action="store_true",
+                   help="fine-tune with the new data's normalisation (default: the source's)")
+    p.add_argument("--finetune-lr", type=float, default=None, help="learning rate of fine-tuning (default --lr)")
+    p.add_argument("--stride", type=int, default=10, help="test window stride (default 10)")
+    p.add_argument("--max-windows", type=int, default=None, help="cap on test windows (evenly spaced)")
+    p.add_argument("--out", default=None, help="folder for the adapted runs (default: not saved)")
+    p.add_argument("--json", default=None)
+    p.add_argument("--markdown", default=None)
+    p.add_argument("--png", default=None, help="learning-curve plot")
+    add_budget_args(p)
+    p.set_defaults(func=cmd_transfer)
