@@ -72,7 +72,10 @@ def _check_architecture(model: Predictor, payload: dict, where: str) -> None:
     if Timing.from_dict(payload["timing"]) != model.timing:
         raise ExotrajError(f"{where}: the parent's timing {payload['timing']} differs from this run's "
                            f"{model.timing.to_dict()}; fine-tuning needs the same T_o and T_p")
-    mine, theirs = model.config.to_dict(), dict(payload["config"])
+    from exotraj.models.registry import CONFIGS
+
+    # the parent's config as this exotraj reads it (options added since take their defaults)
+    mine, theirs = model.config.to_dict(), CONFIGS[model.name].from_dict(dict(payload["config"])).to_dict()
     diff = sorted(k for k in set(mine) | set(theirs)
                   if k not in TRAINING_ONLY and _norm(mine.get(k)) != _norm(theirs.get(k)))
     if diff:

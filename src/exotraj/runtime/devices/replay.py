@@ -82,6 +82,8 @@ def load_trials(path: str | Path, dataset: str | None = None, max_duration_s: fl
     if p.is_file():
         if name.endswith((".npy", ".npy.gz")) and dataset in (None, "hipexo-kang"):
             return [read_file(p)]
+        if dataset is None and name.endswith((".parquet", ".csv")) and p.with_suffix(".json").is_file():
+            dataset = "exotraj"  # an open-format trial: the table and its sidecar
         if dataset is None:
             raise DataError(f"replay:{path}: cannot tell the format from the file name; give --dataset NAME")
         import importlib
@@ -90,9 +92,10 @@ def load_trials(path: str | Path, dataset: str | None = None, max_duration_s: fl
         from exotraj.data.readers import _READER_MODULES
 
         mod = importlib.import_module(_READER_MODULES[dataset])
-        if not hasattr(mod, "read_file"):
+        read_one = getattr(mod, "read_file", None) or getattr(mod, "read_trial", None)
+        if read_one is None:
             raise DataError(f"replay:{path}: reader {dataset!r} reads folders only; give the dataset folder")
-        out = mod.read_file(p)
+        out = read_one(p)
         return list(out) if isinstance(out, (list, tuple)) else [out]
     # a folder
     files = sorted(f for f in p.iterdir() if f.is_file() and f.name.endswith((".npy", ".npy.gz")))
