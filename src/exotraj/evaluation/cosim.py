@@ -201,7 +201,9 @@ def simulate(recording, controller: str, timing: Timing, cfg: CosimConfig = Cosi
     lp = RuntimeLoop(pred, ctrl, dev, rcfg, controller_name=controller)
     summary = lp.run()
     n = dev.n
-    res = CosimResult(controller=controller, plant=dev.plant.name, predictor=pname, recording=rec[:n],
+    # the recording object itself when the run covered it (callers group a trial's runs by it)
+    res = CosimResult(controller=controller, plant=dev.plant.name, predictor=pname,
+                      recording=rec if n == len(rec) else rec[:n],
                       state=dev.state[:n], u_exo=dev.u_exo[:n], u_human=dev.u_human[:n], dt=timing.dt,
                       summary=summary, pred_age=lp.recorder.table()[:n, lp.recorder.col["pred_age"]])
     res.metrics = run_metrics(res, cfg.hf_cutoff_hz)
@@ -420,5 +422,6 @@ def run_experiment(trials: list, timing: Timing, cfg: CosimConfig = CosimConfig(
                      "controller": c, "seconds": len(r.recording) * timing.dt, "metrics": r.metrics,
                      "loop": {"late_predictions": r.summary.get("late_predictions"),
                               "solver_paths": {k: v["share"] for k, v in (sv.get("paths") or {}).items()},
-                              "max_abs_torque_nm": r.summary.get("max_abs_torque_nm")}})
+                              "max_abs_torque_nm": r.summary.get("max_abs_torque_nm"),
+                              "online_ade": r.summary.get("online_ade"), "fault": r.summary.get("fault")}})
     return rows, results
