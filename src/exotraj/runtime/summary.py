@@ -80,7 +80,7 @@ def solver_paths(table: np.ndarray, col: dict) -> dict:
     iters = table[:, col["solver_iters"]]
     ran = np.isfinite(code) & (code > 0)
     n = int(ran.sum())
-    out: dict = {"steps": n, "paths": {}}
+    out: dict = {"steps": n, "paths": {}, "codes": list(SOLVER_PATHS)}  # the log's solver_path values
     for i, name in enumerate(SOLVER_PATHS):
         m = ran & (code == i)
         if i == 0 or not m.any():
