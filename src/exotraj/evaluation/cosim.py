@@ -141,6 +141,7 @@ class CosimResult:
     metrics: dict = field(default_factory=dict)
     summary: dict = field(default_factory=dict)  # the loop's run summary
     pred_age: np.ndarray | None = None  # (T,) age of the reference each tick (NaN: none)
+    ref_now: np.ndarray | None = None  # (T, 4) the reference's row 0 (now) each tick
 
 
 def trial_from_recording(recording: np.ndarray, timing: Timing, name: str = "recording"):
@@ -201,11 +202,13 @@ def simulate(recording, controller: str, timing: Timing, cfg: CosimConfig = Cosi
     lp = RuntimeLoop(pred, ctrl, dev, rcfg, controller_name=controller)
     summary = lp.run()
     n = dev.n
+    table, col = lp.recorder.table(), lp.recorder.col
     # the recording object itself when the run covered it (callers group a trial's runs by it)
     res = CosimResult(controller=controller, plant=dev.plant.name, predictor=pname,
                       recording=rec if n == len(rec) else rec[:n],
                       state=dev.state[:n], u_exo=dev.u_exo[:n], u_human=dev.u_human[:n], dt=timing.dt,
-                      summary=summary, pred_age=lp.recorder.table()[:n, lp.recorder.col["pred_age"]])
+                      summary=summary, pred_age=table[:n, col["pred_age"]],
+                      ref_now=table[:n, col["ref_angle_l"]:col["ref_angle_l"] + 4])
     res.metrics = run_metrics(res, cfg.hf_cutoff_hz)
     # a safety fault (say the simulated hip leaving the sensor range) faded the torque out: the run
     # still completes, and the table reports the share of runs that faulted
