@@ -1,8 +1,9 @@
 """Per-tick telemetry in MCAP (``exotraj run --log run.mcap``), readable by Foxglove, Lichtblick
 and PlotJuggler, and back into the same table as the Parquet log.
 
-Topics (JSON messages with JSON schemas, zstd-compressed chunks); every per-tick topic has one
-message per tick, stamped with the tick's loop time (the run's start in Unix time + ``t_s``):
+Topics (JSON messages with JSON schemas, zstd-compressed chunks; a value the tick does not have,
+NaN in the table, is null); every per-tick topic has one message per tick, stamped with the
+tick's loop time (the run's start in Unix time + ``t_s``):
 
 - ``/exo/sensors``: tick, t_s, seq, session, new_sample and the device channels;
 - ``/exo/state``: the controller's state (calibrated angles, velocities);
@@ -91,9 +92,10 @@ class TickTopics:
     def schema(self, topic: str) -> dict:
         props = {}
         for c in self.names[topic]:
-            props[c] = {"type": ["integer" if c in INT_FIELDS else "number", "null"]}
+            # one type per field (viewers derive their field types from it); a missing value is null
+            props[c] = {"type": "integer" if c in INT_FIELDS else "number"}
         if topic == "/exo/torque" and len(self.measured) == 2:
-            props["torque_measured_l"] = props["torque_measured_r"] = {"type": ["number", "null"]}
+            props["torque_measured_l"] = props["torque_measured_r"] = {"type": "number"}
         if topic == "/exo/solver":
             props["solver_path_name"] = {"type": "string"}
         if topic == "/exo/safety":
