@@ -69,13 +69,18 @@ class torch_params_shifted:
         import torch
 
         with torch.no_grad():
-            self.model.net.out.bias.add_(1.0)
+            self._last().bias.add_(1.0)
 
     def __exit__(self, *a):
         import torch
 
         with torch.no_grad():
-            self.model.net.out.bias.sub_(1.0)
+            self._last().bias.sub_(1.0)
+
+    def _last(self):
+        """The network's output layer (transformer decoder or field MLP)."""
+        net = self.model.net
+        return net.out if net.out is not None else net.mlp_head[-1]
 
 
 @pytest.mark.parametrize("name", FLOWS)

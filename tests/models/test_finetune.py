@@ -121,7 +121,8 @@ def test_freeze_encoder(tmp_path):
     Q = _new_data()
     model, rec = build_finetune(parent_dir, FEATURES, fit_normalizer(windows(Q)), freeze_encoder=True)
     enc0 = {k: v.clone() for k, v in model.state_dict().items() if k.startswith(("net.embed.", "net.enc."))}
-    dec0 = {k: v.clone() for k, v in model.state_dict().items() if k.startswith("net.dec.")}
+    # the rest of the network (decoder or field head): trained
+    dec0 = {k: v.detach().clone() for k, v in model.named_parameters() if not k.startswith(("net.embed.", "net.enc"))}
     assert rec["frozen"] and all(k.startswith(("net.embed.", "net.enc")) for k in rec["frozen"])
     train_predictor(model, windows(Q, frac=(0, 0.7)), windows(Q, frac=(0.75, 1), stride=3),
                     TrainConfig(max_steps=5, batch_size=8, val_every=100, warmup_steps=1, ema=0.0, lr=1e-2), None,

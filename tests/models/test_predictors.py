@@ -122,14 +122,14 @@ def test_learns_small_task(name):
 
 
 def test_trajectory_patch_tokens():
-    m = build_predictor("fastfm", "cpu", TIMING, FEATURES, **{**TINY["fastfm"], "traj_patch": 4})
+    m = build_predictor("fastfm", "cpu", TIMING, FEATURES, **{**TINY["fastfm"], "traj_patch": 4, "decoder": "transformer"})
     assert m.net.dec_pos.shape[1] == TIMING.pred_steps // 4
     obs = torch.randn(2, TIMING.obs_steps, len(FEATURES))
     assert m(obs).shape == (2, TIMING.pred_steps, 4)
     loss, _ = m.loss(obs, torch.randn(2, TIMING.pred_steps, 4))
     loss.backward()
     with pytest.raises(ConfigError):
-        build_predictor("fastfm", "cpu", TIMING, FEATURES, **{**TINY["fastfm"], "traj_patch": 3})
+        build_predictor("fastfm", "cpu", TIMING, FEATURES, **{**TINY["fastfm"], "traj_patch": 3, "decoder": "transformer"})
 
 
 def test_t_in_encoder_variant_recomputes_encoder():

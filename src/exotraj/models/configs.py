@@ -112,6 +112,10 @@ class FlowConfig(HeadConfig):
     ``encoder``: ``"transformer"`` (the paper: self-attention over the observation tokens) or
     ``"tcn"`` (causal dilated convolutions over the same tokens, ``enc_layers`` levels with
     dilations 1, 2, 4, ..., kernel ``enc_kernel``; the decoder is unchanged).
+    ``present``: add a projection of the newest condition token to every decoder token.
+    ``decoder``: ``"transformer"`` (the paper's: trajectory tokens, causal self-attention,
+    cross-attention to the condition) or ``"mlp"`` (one MLP of the newest condition token, t and
+    the gated trajectory, ``head_hidden`` wide: the TCN baseline's head made a flow field).
     """
 
     d_model: int = 64
@@ -133,9 +137,14 @@ class FlowConfig(HeadConfig):
     temperature: float = 1.0
     encoder: str = "transformer"
     enc_kernel: int = 3
+    present: bool = False
+    decoder: str = "transformer"
+    head_hidden: int = 256
 
     def __post_init__(self):
         self._check_head()
+        if self.decoder not in ("transformer", "mlp"):
+            raise ConfigError(f"FlowConfig.decoder must be 'transformer' or 'mlp', got {self.decoder!r}")
         if self.encoder not in ("transformer", "tcn"):
             raise ConfigError(f"FlowConfig.encoder must be 'transformer' or 'tcn', got {self.encoder!r}")
         if not isinstance(self.enc_kernel, int) or self.enc_kernel < 2:

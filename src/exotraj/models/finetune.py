@@ -52,7 +52,11 @@ def parent_config(parent_run_dir: str | Path, name: str | None = None) -> tuple[
     if name is not None and p["name"] != name:
         raise ExotrajError(f"--init-from {parent_run_dir}: the parent is a {p['name']!r} model, this run trains "
                            f"{name!r}; fine-tuning needs the same architecture (pass --model {p['name']})")
-    return p["name"], p.get("preset"), dict(p["config"]), Timing.from_dict(p["timing"])
+    from exotraj.models.registry import CONFIGS
+
+    # as this exotraj reads the parent (options added since take the values the loader gives them)
+    conf = CONFIGS[p["name"]].from_dict(dict(p["config"])).to_dict()
+    return p["name"], p.get("preset"), conf, Timing.from_dict(p["timing"])
 
 
 def input_keys(model: Predictor) -> set[str]:

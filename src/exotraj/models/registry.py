@@ -39,13 +39,18 @@ CONFIGS: dict[str, type] = {"fastfm": FlowConfig, "fm": FlowConfig, "lstm": LSTM
 
 _PAPER_NET = dict(d_model=256, n_heads=4, enc_layers=4, dec_layers=4, d_ff=768, dropout=0.1, patch=1, recent=0)
 _CPU_NET = dict(d_model=64, n_heads=4, enc_layers=2, dec_layers=2, d_ff=128, dropout=0.0, patch=10)
+# the flow models' cpu network, chosen on the validation block (docs/results/predictors.md): the
+# condition by causal dilated convolutions over 5-step tokens, the field by an MLP of the newest
+# condition token, t and the gated trajectory; t enters the decoder, so the encoder runs once
+_CPU_FLOW = dict(_CPU_NET, t_in="decoder", encoder="tcn", patch=5, enc_layers=5, decoder="mlp", head_hidden=256)
 PRESETS: dict[str, dict[str, dict]] = {
-    "fastfm": {"cpu": dict(_CPU_NET, t_in="decoder", alpha=1.0, nfe=1),
+    # alpha and t sampling chosen on the validation block (alpha 1 / 3, t_loc 0 / -1)
+    "fastfm": {"cpu": dict(_CPU_FLOW, alpha=3.0, t_loc=-1.0, nfe=1),
                "paper": dict(_PAPER_NET, t_in="encoder", alpha=1.0, nfe=1),
                # the paper's formulation exactly: absolute outputs, v-prediction, no gate
                "paper-exact": dict(_PAPER_NET, t_in="encoder", alpha=1.0, nfe=1, pred="v", traj_gate=False,
                                    **LEGACY_HEAD)},
-    "fm": {"cpu": dict(_CPU_NET, t_in="decoder", alpha=0.0, nfe=10),
+    "fm": {"cpu": dict(_CPU_FLOW, alpha=0.0, nfe=10),
            "paper": dict(_PAPER_NET, t_in="encoder", alpha=0.0, nfe=10)},
     "transformer": {"cpu": dict(_CPU_NET), "paper": dict(_PAPER_NET)},
     "lstm": {"cpu": dict(hidden=128, layers=2, patch=5, head_hidden=256),

@@ -32,14 +32,19 @@ from exotraj.models.registry import save_predictor
 @dataclass(frozen=True)
 class TrainConfig:
     """The training budget and optimiser. A run stops at ``max_steps``, after ``max_minutes``
-    (if set) or when the validation loss has not improved for ``patience`` checks."""
+    (if set) or when the validation loss has not improved for ``patience`` checks.
+
+    The defaults are the recommended recipe on 2 CPU cores (one torch thread per run): 3000
+    steps of 128 windows, AdamW 1e-3 with 200 warm-up steps and a cosine to 5 %, weight EMA
+    0.999 (validation and the saved model use the averaged weights), gradient clipping at
+    norm 1, a 20-minute cap. Augmentations (offsets, amplitude, time warp) are off by default."""
 
     max_steps: int = 3000
-    max_minutes: float | None = None
+    max_minutes: float | None = 20.0
     batch_size: int = 128
     lr: float = 1e-3
     weight_decay: float = 1e-4
-    warmup_steps: int = 100
+    warmup_steps: int = 200
     min_lr_ratio: float = 0.05
     grad_clip: float = 1.0
     val_every: int = 250
@@ -357,6 +362,7 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
         bar = tqdm(total=cfg.max_steps, initial=step, desc=model.name, file=sys.stderr, dynamic_ncols=True,
                    mininterval=1.0)
     stopped = "max_steps"
+    grad_norms: list[float] = []  # measured, so the clipping threshold is not assumed
     t_start = time.perf_counter() - elapsed
     run_loss, run_n, n_windows, t_loop = 0.0, 0, 0, time.perf_counter()
     while step < cfg.max_steps:
@@ -371,7 +377,8 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
         opt.zero_grad(set_to_none=True)
         loss.backward()
         if cfg.grad_clip > 0:
-            nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            gnorm = float(nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
+            grad_norms.append(gnorm)
         opt.step()
         sched.step()
         step += 1
@@ -428,6 +435,9 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
     summary = {"model": model.name, "steps": step, "stopped": stopped, "best_val": best_val, "best_step": best_step,
                "val_metric": "validation MSE (normalised)" if len(vrows) else "training loss (no validation block)",
                "linear_fit": head_info,
+               "grad_norm": ({"median": float(np.median(grad_norms)), "p90": float(np.percentile(grad_norms, 90)),
+                              "clipped_fraction": float(np.mean(np.asarray(grad_norms) > cfg.grad_clip)),
+                              "clip": cfg.grad_clip} if grad_norms else None),
                "train_minutes": elapsed / 60, "windows_per_s": rate * world, "world_size": world,
                "device": str(device), "n_parameters": model.n_parameters(), "history": history}
     if out is not None and rank == 0:

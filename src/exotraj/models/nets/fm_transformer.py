@@ -31,7 +31,8 @@ class EncoderDecoderNet(nn.Module):
     def __init__(self, n_features: int, obs_steps: int, pred_steps: int, d_model: int, n_heads: int,
                  enc_layers: int, dec_layers: int, d_ff: int, dropout: float, patch: int,
                  t_in: str | None, traj_patch: int = 1, recent: int = 0, traj_gate: bool = False,
-                 encoder: str = "transformer", enc_kernel: int = 3):
+                 encoder: str = "transformer", enc_kernel: int = 3, present: bool = False,
+                 decoder: str = "transformer", head_hidden: int = 256):
         super().__init__()
         if pred_steps % traj_patch:
             from exotraj.errors import ConfigError
@@ -53,15 +54,25 @@ class EncoderDecoderNet(nn.Module):
         else:
             self.enc = nn.ModuleList(EncoderLayer(d_model, n_heads, d_ff, dropout) for _ in range(enc_layers))
         self.enc_norm = nn.LayerNorm(d_model)
-        self.traj_in = nn.Linear(4 * traj_patch, d_model) if t_in else None
+        use_mlp = decoder == "mlp" and t_in is not None
+        self.traj_in = nn.Linear(4 * traj_patch, d_model) if (t_in and not use_mlp) else None
         # a learned gate on the trajectory embedding, started small, so the step position
         # embedding is not drowned by unit-variance noise at initialisation
         self.traj_gate = nn.Parameter(torch.tensor(0.05)) if (t_in and traj_gate) else None
-        self.dec_pos = nn.Parameter(torch.randn(1, n_dec, d_model) * 0.02)
-        self.dec = nn.ModuleList(DecoderLayer(d_model, n_heads, d_ff, dropout) for _ in range(dec_layers))
+        self.dec_pos = None if use_mlp else nn.Parameter(torch.randn(1, n_dec, d_model) * 0.02)
+        # the newest condition token added to every decoder token: a direct path from the present
+        self.present = nn.Linear(d_model, d_model) if (present and not use_mlp) else None
+        self.dec = nn.ModuleList(DecoderLayer(d_model, n_heads, d_ff, dropout)
+                                 for _ in range(0 if use_mlp else dec_layers))
         self.out_norm = nn.LayerNorm(d_model)
-        self.out = nn.Linear(d_model, 4 * traj_patch)
+        self.out = None if use_mlp else nn.Linear(d_model, 4 * traj_patch)
         self.register_buffer("mask", causal_mask(n_dec), persistent=False)
+        # decoder "mlp": the field from the newest condition token, t and the (gated) trajectory
+        # by one MLP (a TCN-style head); "transformer": the paper's decoder above
+        self.decoder_kind = decoder
+        if decoder == "mlp" and t_in:
+            self.mlp_head = nn.Sequential(nn.Linear(d_model + 4 * pred_steps, head_hidden), nn.GELU(),
+                                          nn.Linear(head_hidden, 4 * pred_steps))
 
     def encode(self, obs: Tensor, t: Tensor | None = None) -> Tensor:
         h = self.embed(obs)
@@ -78,6 +89,14 @@ class EncoderDecoderNet(nn.Module):
         return self.enc_norm(h)
 
     def decode(self, x: Tensor | None, t: Tensor | None, c: Tensor) -> Tensor:
+        if self.decoder_kind == "mlp" and self.t_in is not None:
+            xin = x.reshape(x.shape[0], -1)
+            if self.traj_gate is not None:
+                xin = xin * self.traj_gate
+            h = self.out_norm(c[:, -1])
+            if self.t_in == "decoder":
+                h = h + self.t_embed(t)
+            return self.mlp_head(torch.cat([h, xin], dim=1)).reshape(x.shape[0], self.pred_steps, 4)
         if self.t_in is None:
             h = self.dec_pos.expand(c.shape[0], -1, -1)
             mask = None
@@ -86,6 +105,8 @@ class EncoderDecoderNet(nn.Module):
             if self.traj_gate is not None:
                 h = h * self.traj_gate
             h = h + self.dec_pos
+            if self.present is not None:
+                h = h + self.present(c[:, -1])[:, None, :]
             mask = self.mask
             if self.t_in == "decoder":
                 h = h + self.t_embed(t)[:, None, :]
@@ -105,7 +126,8 @@ class FlowPredictor(Predictor):
         self.net = EncoderDecoderNet(self.n_net_inputs, timing.obs_steps, timing.pred_steps, c.d_model, c.n_heads,
                                      c.enc_layers, c.dec_layers, c.d_ff, c.dropout, c.patch, c.t_in,
                                      c.traj_patch, recent=c.recent, traj_gate=c.traj_gate, encoder=c.encoder,
-                                     enc_kernel=c.enc_kernel)
+                                     enc_kernel=c.enc_kernel, present=c.present, decoder=c.decoder,
+                                     head_hidden=c.head_hidden)
         self.nfe = c.nfe
 
     def _field(self, out: Tensor, x: Tensor, t: Tensor) -> Tensor:
