@@ -93,18 +93,22 @@ def normalizer(prep_cfg, synthetic_prepared):
     return Normalizer.fit([p.features for p in prepared], [p.targets for p in prepared])
 
 
-def tiny_predictor(name: str, normalizer, feature_names, seed: int = 0):
+def tiny_predictor(name: str, normalizer, feature_names, seed: int = 0, **over):
     import torch
 
     from exotraj.models.registry import build_predictor
 
     torch.manual_seed(seed)
-    m = build_predictor(name, "cpu", Timing(), feature_names, normalizer, **TINY[name])
+    m = build_predictor(name, "cpu", Timing(), feature_names, normalizer, **{**TINY[name], **over})
     # untrained output layers are near zero: perturb every parameter so parity is tested on
     # trajectories of a realistic scale, not on ~0
     with torch.no_grad():
         for p in m.parameters():
             p.add_(torch.randn_like(p) * 0.05)
+        if m.anchor_head is not None:  # a non-trivial linear part and per-step scale, as after fitting
+            m.anchor_head.W.normal_(0.0, 0.02)
+            m.anchor_head.b.normal_(0.0, 0.05)
+            m.anchor_head.scale.uniform_(0.05, 0.5)
     return m.eval()
 
 
@@ -126,3 +130,9 @@ def exported(tmp_path_factory, normalizer, prep_cfg):
         return cache[key]
 
     return get
+
+
+@pytest.fixture(scope="session")
+def make_tiny():
+    """``make_tiny(name, normalizer, feature_names, **config_overrides)``: a perturbed tiny model."""
+    return tiny_predictor

@@ -155,3 +155,18 @@ def test_nfe_is_fixed_at_export(exported, synthetic_windows):
 
     with pytest.raises(ConfigError, match="regressor"):
         export_onnx(lstm, path.parent / "never.onnx", nfe=3)
+
+
+@pytest.mark.parametrize("over", [dict(encoder="transformer", decoder="transformer", traj_patch=4),
+                                  dict(head="absolute", rel_inputs=False, pred="v", traj_gate=False, recent=0,
+                                       encoder="transformer", decoder="transformer")],
+                         ids=["transformer-decoder", "paper-formulation"])
+def test_parity_flow_variants(tmp_path, normalizer, prep_cfg, synthetic_windows, make_tiny, over):
+    """The flow network's other encoder/decoder and the paper's formulation export too."""
+    from exotraj.deploy.onnx_export import export_onnx
+
+    m = make_tiny("fastfm", normalizer, prep_cfg.feature_names, **over)
+    path = tmp_path / "m.onnx"
+    export_onnx(m, path, nfe=2, preprocess=prep_cfg.to_dict())
+    z = _noise(m, len(synthetic_windows), seed=3)
+    assert verify_onnx(m, path, synthetic_windows, noise=z)["max_abs_diff"] <= PARITY_TOL
