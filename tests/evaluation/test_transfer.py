@@ -120,3 +120,6 @@ def test_transfer_command_rows_json_plot(tmp_path, capsys):
     assert main(["transfer", "--source", str(src), "--dataset", "synthetic", "--adapt-subjects", "S01",
                  "--test-subjects", "S01", "--adapt-minutes", "0"]) == 2
     assert "both adaptation and test" in capsys.readouterr().err
+    assert main(["transfer", "--source", str(src), "--dataset", "synthetic", "--adapt-subjects", "S01",
+                 "--test-subjects", "S02", "--set", "d_model=32"]) == 2
+    assert "source's architecture" in capsys.readouterr().err

@@ -15,6 +15,9 @@ def cmd_transfer(args) -> int:
     from exotraj.evaluation import transfer as T
     from exotraj.models.registry import read_payload
 
+    if args.set or args.obs_steps is not None:
+        raise ConfigError("transfer trains the source's architecture and timing: --set and --obs-steps are not "
+                          f"accepted (got {args.set or ['--obs-steps ' + str(args.obs_steps)]})")
     payload = read_payload(args.source)
     src_prep = payload.get("preprocess")
     if not src_prep:
