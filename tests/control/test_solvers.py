@@ -327,3 +327,21 @@ def test_give_up_mid_active_set_applies_its_last_settled_step(pair):
         assert j(u, x0, ref) <= j(un, x0, ref) + 1e-9
         assert np.abs(u - ui).max() < np.abs(un - ui).max()
     assert seen >= 5
+
+
+def test_active_set_slices_resume_exactly(pair, monkeypatch):
+    """The compiled active-set path runs in slices (the time budget is checked between them):
+    one pass per slice gives bit-for-bit the same solves as the default slicing."""
+    import exotraj.control.fast as fast_mod
+
+    p0 = pair[0]
+    rng = np.random.default_rng(12)
+    cases = [random_case(rng, p0.N + 1, p0.dt, amp=(0.5, 0.8), speed=(8, 12), x0_vel=6.0) for _ in range(8)]
+    a = FastMPC(MPCProblem(MPCConfig(), p0.timing))
+    ua = [a.solve(x0, ref) for x0, ref in cases]
+    monkeypatch.setattr(fast_mod, "_SLICE_PASSES", 1)
+    b = FastMPC(MPCProblem(MPCConfig(), p0.timing))
+    ub = [b.solve(x0, ref) for x0, ref in cases]
+    assert a.path_counts == b.path_counts and a.path_counts["active-set"] >= 4
+    for x, y in zip(ua, ub):
+        np.testing.assert_array_equal(x, y)

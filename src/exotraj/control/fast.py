@@ -363,7 +363,7 @@ class FastMPC:
                 self._c.max_set_changes, n2, k3)
             if status != _k.MORE:
                 break
-        self.last_iterations += int(ist[2])
+        self.last_iterations += int(ist[0])
         self.last_inner = int(ist[1])
         if status != _k.DONE:
             self._as_settled = bool(ist[3])

@@ -107,8 +107,8 @@ def active_set_slice(z, sg, op, ist, zbest, u_out, max_passes,
     """Up to ``max_passes`` inner passes of the active-set Newton (see ``FastMPC._active_set``).
 
     State, updated in place: ``z`` (the outer iterate), ``sg`` (+1 / -1 held at the upper / lower
-    bound, 0 free), ``op`` (slack open), ``ist = [outer iteration, inner passes, outer iterations
-    done, settled outer steps]``. ``zbest`` receives each settled outer step's iterate (the best
+    bound, 0 free), ``op`` (slack open), ``ist = [outer iterations done, inner passes in all,
+    inner passes of the current outer iteration, settled outer steps]``. ``zbest`` receives each settled outer step's iterate (the best
     iterate of this solve so far, for a give-up). On DONE, ``z`` is the solution and ``u_out`` its
     torques (first order, clipped). Returns DONE, MORE (slice used up; call again) or FAILED (the
     sets did not settle, dependent held rows, the work budget spent, or an L1-only open slack).
@@ -143,11 +143,12 @@ def active_set_slice(z, sg, op, ist, zbest, u_out, max_passes,
         na = 0
         dzA = np.zeros(n2)
         cl = c0
-        for _ in range(max_iter):
+        while ist[2] < max_iter:  # inner passes of this outer iteration (kept across slices)
             if passes >= max_passes:
                 return MORE
             passes += 1
             ist[1] += 1
+            ist[2] += 1
             if ist[1] > max_changes:
                 return FAILED
             idx = np.nonzero(sg)[0]
@@ -223,7 +224,7 @@ def active_set_slice(z, sg, op, ist, zbest, u_out, max_passes,
         else:
             dz = -Hg
         ist[0] += 1
-        ist[2] += 1
+        ist[2] = 0
         if dz @ dz < tol2:
             z += dz
             for i in range(n2):
