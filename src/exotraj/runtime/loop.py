@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from exotraj.control.controller import PATH_CODE
 from exotraj.data.channels import HIP_ANGLE
 from exotraj.errors import ConfigError
 from exotraj.runtime.clock import Clock, Deadlines, FakeClock, MonotonicClock
@@ -213,7 +214,6 @@ class RuntimeLoop:
         c_stage = col["read_us"]
         c_tick = col["tick_us"]
         c_path = col["solver_path"]
-        from exotraj.control.controller import PATH_CODE
         path_code = PATH_CODE
         cpu_ns = time.thread_time_ns
         inf_timeout_ns = int(self.cfg.safety.inference_timeout_s * 1e9)
