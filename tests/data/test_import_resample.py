@@ -91,7 +91,9 @@ channels = {hip_flexion_angle_l_rad = {column = "a", unit = "deg"}}
     trials, rep = import_file(tmp_path / "logs" / "S1" / "w.csv", tmp_path / "logs", load_map(tmp_path / "m.toml"))
     assert [tr.name for tr in trials] == ["w_seg1", "w_seg2"]
     assert rep.stats.mean_rate_hz == pytest.approx(70.0, rel=0.05)
-    assert 0.5 < rep.stats.jitter_ms < 3.0  # uniform +-30 % of 14.3 ms: std 2.5 ms
+    # jitter: the spread of the log's own time steps, the 0.3 s gap left out
+    steps = np.diff(t)
+    assert rep.stats.jitter_ms == pytest.approx(np.std(steps[steps <= 0.1]) * 1e3, rel=1e-6)
     assert len(rep.stats.gaps) == 1 and rep.stats.gaps[0][1] == pytest.approx(0.3 + 1 / 70, abs=0.01)
     assert rep.done.startswith("upsampled") and "split at 1 gap(s) > 0.1 s" in rep.done
     for tr in trials:

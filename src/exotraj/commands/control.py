@@ -1,4 +1,4 @@
-"""``exotraj bench mpc`` and ``exotraj control-eval`` (issue 4).
+"""``exotraj bench mpc`` and ``exotraj control-eval``.
 
 ``bench`` is shared with other command groups through
 :func:`exotraj.commands.common.bench_subparsers`.

@@ -1,4 +1,4 @@
-"""``exotraj export RUN_DIR --onnx OUT.onnx`` and ``exotraj bench predictor RUN_DIR ... [--json]`` (issue 6)."""
+"""``exotraj export RUN_DIR --onnx OUT.onnx`` and ``exotraj bench predictor RUN_DIR ... [--json]``."""
 
 from __future__ import annotations
 

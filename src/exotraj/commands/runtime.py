@@ -1,4 +1,4 @@
-"""``exotraj run`` (the 200 Hz loop on a device) and ``exotraj tcp-sim`` (issue 5).
+"""``exotraj run`` (the 200 Hz loop on a device) and ``exotraj tcp-sim``.
 
     exotraj run --model RUN_DIR --device replay:FILE_OR_FOLDER [--dataset NAME] [--realtime]
                 [--duration S] [--controller mpc|mpc-ipopt|pd] [--log OUT.parquet] --json

@@ -1,4 +1,4 @@
-"""Run a controller "as on a wearer" over a recorded trajectory (issue 4, part 6; SPEC section 4).
+"""Run a controller "as on a wearer" over a recorded trajectory (SPEC section 4).
 
 The MPC's model has no human in it, so closing it on itself says nothing (it does not track);
 on a wearer the leg moves by itself and each tick starts from the MEASURED state. So here, at

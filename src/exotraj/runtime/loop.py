@@ -1,4 +1,4 @@
-"""The 200 Hz run-time loop (issue 5, SPEC section 6).
+"""The 200 Hz run-time loop (SPEC section 6).
 
 One I/O tick every ``dt`` on absolute deadlines: read sensors -> sensor safety checks ->
 observation update -> prediction schedule (collect finished predictions, request a new one,

@@ -1,4 +1,4 @@
-"""Rolling causal observation window [T_o, F] built from sensor frames (issue 5, SPEC section 1).
+"""Rolling causal observation window [T_o, F] built from sensor frames (SPEC section 1).
 
 Samples are kept raw in a double-length ring (each written twice, so the latest ``T_o`` are
 always one contiguous slice: no per-tick allocation). The standing calibration offset of each

@@ -1,4 +1,4 @@
-"""The always-on safety layer between the controller and the device (issue 5, item 3).
+"""The always-on safety layer between the controller and the device (SPEC section 6).
 
 Every torque that reaches a device passes :meth:`SafetyLayer.filter`, whose output is, at every
 tick, within ``[-limit, limit]`` and within ``rate_limit * dt`` of the previous output, whatever
