@@ -50,3 +50,22 @@ def windows(prepared, timing=TIMING, stride=1, frac=(0.0, 1.0)):
 
 def normalizer(prepared) -> Normalizer:
     return Normalizer.fit([p.features for p in prepared], [p.targets for p in prepared])
+
+
+def models_cli(argv) -> int:
+    """The CLI dispatcher of exotraj.cli.main, restricted to the predictor commands (so the model
+    command tests do not depend on the other command groups)."""
+    import argparse
+    import sys
+
+    from exotraj.commands import models as model_commands
+    from exotraj.errors import ExotrajError
+
+    parser = argparse.ArgumentParser(prog="exotraj")
+    model_commands.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ExotrajError as e:
+        print(f"exotraj: error: {e}", file=sys.stderr)
+        return 2

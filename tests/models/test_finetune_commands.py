@@ -1,26 +1,12 @@
 """`exotraj train --init-from` and `--features hips-only` through the CLI (synthetic data)."""
 
-import argparse
 import json
-import sys
 
 import torch
 
-from exotraj.commands import models as model_commands
-from exotraj.errors import ExotrajError
 from exotraj.models.registry import load_predictor, read_payload
 
-
-def main(argv):
-    parser = argparse.ArgumentParser(prog="exotraj")
-    model_commands.register(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except ExotrajError as e:
-        print(f"exotraj: error: {e}", file=sys.stderr)
-        return 2
-
+from helpers import models_cli as main
 
 BASE = ["--obs-steps", "50", "--max-steps", "6", "--batch-size", "8", "--val-every", "3", "--threads", "1",
         "--no-progress", "--dataset", "synthetic"]

@@ -168,3 +168,19 @@ def test_legacy_checkpoints_load_with_the_absolute_head(tmp_path):
     assert m2.anchor_head is None and m2.config.pred == "v"
     o = torch.randn(2, TIMING.obs_steps, len(FEATURES))
     torch.testing.assert_close(m2(o), m.eval()(o))
+
+
+def test_retired_option_at_its_default_still_loads(tmp_path):
+    from exotraj.errors import ExotrajError
+    from exotraj.models.registry import load_predictor, model_payload
+
+    P = sinusoid_trials()
+    m = build_predictor("fastfm", "cpu", TIMING, FEATURES, normalizer(P), **TINY["fastfm"])
+    payload = model_payload(m)
+    payload["config"]["present"] = False  # written when the option existed, at its default
+    torch.save(payload, tmp_path / "model.pt")
+    assert load_predictor(tmp_path).config == m.config
+    payload["config"]["present"] = True
+    torch.save(payload, tmp_path / "model.pt")
+    with pytest.raises(ExotrajError, match="no longer has"):
+        load_predictor(tmp_path)

@@ -2,24 +2,7 @@ import json
 
 import pytest
 
-import argparse
-import sys
-
-from exotraj.commands import models as model_commands
-from exotraj.errors import ExotrajError
-
-
-def main(argv):
-    """The CLI dispatcher of exotraj.cli.main, restricted to this module's commands (so these tests do
-    not depend on the other command groups)."""
-    parser = argparse.ArgumentParser(prog="exotraj")
-    model_commands.register(parser.add_subparsers(dest="command"))
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except ExotrajError as e:
-        print(f"exotraj: error: {e}", file=sys.stderr)
-        return 2
+from helpers import models_cli as main
 
 BASE = ["--obs-steps", "50", "--max-steps", "6", "--batch-size", "8", "--val-every", "3", "--threads", "1",
         "--no-progress"]

@@ -395,7 +395,6 @@ def run_compare(args, log=print) -> dict:
                 return None
             return out_root / split.name / (name if len(seeds) == 1 else f"{name}_s{seed}")
 
-        trained = {}
         if jobs > 1:
             _train_side_by_side(args, split, P, plan, ov_of, run_dir_of, jobs, log, t0)
         results = []
@@ -409,7 +408,6 @@ def run_compare(args, log=print) -> dict:
             else:
                 args.seed = seed
                 model, summ = fit_one(name, P, split, prep, args, run_dir, overrides=ov_of[name], log=log)
-            trained[(name, seed)] = True
             nfes = (fm_nfes if name == "fm" else fast_nfes) if model.is_flow else [1]
             ev = eval_sets(model, P, split.test, nfes, args.stride, args.uncertainty if model.is_flow else 0,
                            args.max_windows, latency_n=args.latency_n)

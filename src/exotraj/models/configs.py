@@ -112,7 +112,6 @@ class FlowConfig(HeadConfig):
     ``encoder``: ``"transformer"`` (the paper: self-attention over the observation tokens) or
     ``"tcn"`` (causal dilated convolutions over the same tokens, ``enc_layers`` levels with
     dilations 1, 2, 4, ..., kernel ``enc_kernel``; the decoder is unchanged).
-    ``present``: add a projection of the newest condition token to every decoder token.
     ``decoder``: ``"transformer"`` (the paper's: trajectory tokens, causal self-attention,
     cross-attention to the condition) or ``"mlp"`` (one MLP of the newest condition token, t and
     the gated trajectory, ``head_hidden`` wide: the TCN baseline's head made a flow field).
@@ -137,7 +136,6 @@ class FlowConfig(HeadConfig):
     temperature: float = 1.0
     encoder: str = "transformer"
     enc_kernel: int = 3
-    present: bool = False
     decoder: str = "transformer"
     head_hidden: int = 256
 

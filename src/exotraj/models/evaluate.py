@@ -111,7 +111,9 @@ def calibrate_spread(model: Predictor, ws: WindowSet, k: int = 8, nfe: int | Non
     y, s = predict_rows(model, ws, rows, nfe=nfe, noise="sample", k=k, generator=g)
     mean, std = s.mean(1), np.maximum(s.std(1), 1e-9)
     ratio = np.abs(y - mean) / std
-    z = 1.959963984540054 if level == 0.95 else float(__import__("scipy.stats").stats.norm.ppf(0.5 + level / 2))
+    from scipy.stats import norm
+
+    z = float(norm.ppf(0.5 + level / 2))
     c = np.quantile(ratio.reshape(-1, 4), level, axis=0) / z
     if not np.all(np.isfinite(c)):
         model.spread_scale.copy_(old)

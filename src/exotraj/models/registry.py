@@ -60,6 +60,8 @@ PRESETS: dict[str, dict[str, dict]] = {
     "linear": {"cpu": {}, "paper": {}},
 }
 PRESET_NAMES = ("cpu", "paper", "paper-exact")
+#: config options retired after checkpoints were written with them (at these defaults)
+_RETIRED = {"present": False}
 FORMAT = "exotraj-predictor"
 FORMAT_VERSION = 1
 
@@ -165,6 +167,10 @@ def predictor_from_payload(payload: dict, where: str = "model") -> Predictor:
             # written before the anchored head existed: absolute outputs, no extra inputs
             conf.update(LEGACY_HEAD, **({"pred": "v", "traj_gate": False, "recent": 0} if name in ("fastfm", "fm")
                                         else {"recent": 0} if name == "transformer" else {}))
+        for key, default in _RETIRED.items():  # options that no longer exist, saved at their default
+            if key in conf and conf.pop(key) != default:
+                raise ExotrajError(f"{where}: saved with {key}={payload['config'][key]!r}, an option this exotraj "
+                                   f"no longer has")
         cfg = CONFIGS[name].from_dict(conf)
         model = PREDICTORS[name](cfg, Timing.from_dict(payload["timing"]), tuple(payload["feature_names"]),
                                  Normalizer.from_dict(payload["normalizer"]))

@@ -8,7 +8,6 @@ batches from its own shard of the training windows (``rows[rank::world]``); only
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import os
@@ -23,7 +22,7 @@ from torch import nn
 
 from exotraj.data.channels import HIP_ANGLE
 from exotraj.data.normalize import Normalizer
-from exotraj.data.windows import Segment, WindowSet
+from exotraj.data.windows import WindowSet
 from exotraj.errors import ConfigError, ExotrajError
 from exotraj.models.base import Predictor
 from exotraj.models.registry import save_predictor
@@ -190,8 +189,7 @@ def augment_time_warp(obs: np.ndarray, tgt: np.ndarray, feature_names: tuple[str
     fr = (pos - lo).astype(np.float32)[:, :, None]
     bi = np.arange(B)[:, None]
     per_s = np.array([c.endswith("_rad_s") for c in feature_names])
-    o = obs.copy()
-    full_o = np.concatenate([o, np.repeat(o[:, -1:, :], tgt.shape[1], axis=1)], axis=1)
+    full_o = np.concatenate([obs, np.repeat(obs[:, -1:, :], tgt.shape[1], axis=1)], axis=1)
     full_t = np.concatenate([np.repeat(tgt[:, :1, :], T_o, axis=1), tgt], axis=1)
     wo = full_o[bi, lo] * (1 - fr) + full_o[bi, lo + 1] * fr
     wt = full_t[bi, lo] * (1 - fr) + full_t[bi, lo + 1] * fr

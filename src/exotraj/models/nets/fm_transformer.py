@@ -31,7 +31,7 @@ class EncoderDecoderNet(nn.Module):
     def __init__(self, n_features: int, obs_steps: int, pred_steps: int, d_model: int, n_heads: int,
                  enc_layers: int, dec_layers: int, d_ff: int, dropout: float, patch: int,
                  t_in: str | None, traj_patch: int = 1, recent: int = 0, traj_gate: bool = False,
-                 encoder: str = "transformer", enc_kernel: int = 3, present: bool = False,
+                 encoder: str = "transformer", enc_kernel: int = 3,
                  decoder: str = "transformer", head_hidden: int = 256):
         super().__init__()
         if pred_steps % traj_patch:
@@ -60,8 +60,6 @@ class EncoderDecoderNet(nn.Module):
         # embedding is not drowned by unit-variance noise at initialisation
         self.traj_gate = nn.Parameter(torch.tensor(0.05)) if (t_in and traj_gate) else None
         self.dec_pos = None if use_mlp else nn.Parameter(torch.randn(1, n_dec, d_model) * 0.02)
-        # the newest condition token added to every decoder token: a direct path from the present
-        self.present = nn.Linear(d_model, d_model) if (present and not use_mlp) else None
         self.dec = nn.ModuleList(DecoderLayer(d_model, n_heads, d_ff, dropout)
                                  for _ in range(0 if use_mlp else dec_layers))
         self.out_norm = nn.LayerNorm(d_model)
@@ -105,8 +103,6 @@ class EncoderDecoderNet(nn.Module):
             if self.traj_gate is not None:
                 h = h * self.traj_gate
             h = h + self.dec_pos
-            if self.present is not None:
-                h = h + self.present(c[:, -1])[:, None, :]
             mask = self.mask
             if self.t_in == "decoder":
                 h = h + self.t_embed(t)[:, None, :]
@@ -126,7 +122,7 @@ class FlowPredictor(Predictor):
         self.net = EncoderDecoderNet(self.n_net_inputs, timing.obs_steps, timing.pred_steps, c.d_model, c.n_heads,
                                      c.enc_layers, c.dec_layers, c.d_ff, c.dropout, c.patch, c.t_in,
                                      c.traj_patch, recent=c.recent, traj_gate=c.traj_gate, encoder=c.encoder,
-                                     enc_kernel=c.enc_kernel, present=c.present, decoder=c.decoder,
+                                     enc_kernel=c.enc_kernel, decoder=c.decoder,
                                      head_hidden=c.head_hidden)
         self.nfe = c.nfe
 
