@@ -25,6 +25,19 @@ DONE, MORE, FAILED = 0, 1, 2
 
 
 @njit(cache=True)
+def _linearise(z, M, drow, gRR, gPyN, n2):
+    """``[y, r_lin, g_lin] = z @ M + drow``, ``sin y``, ``cos y`` and the exact gradient at ``z``
+    (shared by the Newton pass and the active-set linearisation)."""
+    Ab = z @ M + drow
+    Y = Ab[:n2]
+    sv = np.sin(Y)
+    cv = np.cos(Y)
+    RGb = sv @ gRR + Ab[n2:3 * n2]
+    grad = (cv * RGb[:n2]) @ gPyN + RGb[n2:]
+    return Ab, sv, cv, grad
+
+
+@njit(cache=True)
 def newton(zv, M3, drow3, Hinv, gRR, gPyN, tol2, max_iter, n2):
     """Unconstrained Newton iterations on ``zv`` (updated in place); returns (iterations, converged, sv).
 
@@ -36,13 +49,7 @@ def newton(zv, M3, drow3, Hinv, gRR, gPyN, tol2, max_iter, n2):
     it = 0
     converged = False
     for it in range(1, max_iter + 1):
-        Ab = zv @ M3 + drow3
-        Y = Ab[:n2]
-        sv = np.sin(Y)
-        cv = np.cos(Y)
-        RGb = sv @ gRR + Ab[n2:3 * n2]
-        tmp = cv * RGb[:n2]
-        grad = tmp @ gPyN + RGb[n2:]
+        Ab, sv, cv, grad = _linearise(zv, M3, drow3, gRR, gPyN, n2)
         step = grad @ Hinv
         zv -= step
         if step @ step < tol2:
@@ -118,13 +125,7 @@ def active_set_slice(z, sg, op, ist, zbest, u_out, max_passes,
     passes = 0
     while ist[0] < max_iter:
         # linearise at z: exact gradient, exact torque Jacobian, constraint values
-        Ab = z @ MS + drowS
-        Y = Ab[:n2]
-        sv = np.sin(Y)
-        cv = np.cos(Y)
-        RGb = sv @ gRR + Ab[n2:3 * n2]
-        tmp = cv * RGb[:n2]
-        grad = tmp @ gPyN + RGb[n2:]
+        Ab, sv, cv, grad = _linearise(z, MS, drowS, gRR, gPyN, n2)
         for i in range(n2):  # exact torque Jacobian at the iterate: J0 + g diag(cos y) Phi_y
             ci = cv[i]
             for j in range(n2):
