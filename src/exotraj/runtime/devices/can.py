@@ -488,7 +488,8 @@ class CanDevice:
             self._got[:] = 0
             self._send_all(ak.EXIT_MOTOR_MODE)
             self.closed_with.append("exit_motor_mode")
-            t_end = time.monotonic() + 0.1  # the motors confirm (a reply each); do not hang on it
+            # the motors confirm (a reply each); bounded, so a dead bus cannot hang the stop
+            t_end = time.monotonic() + 0.5
             while (self._got < 2).any() and time.monotonic() < t_end:
                 self._drain(0.01)
         finally:
