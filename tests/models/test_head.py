@@ -184,3 +184,41 @@ def test_retired_option_at_its_default_still_loads(tmp_path):
     torch.save(payload, tmp_path / "model.pt")
     with pytest.raises(ExotrajError, match="no longer has"):
         load_predictor(tmp_path)
+
+
+def test_anchored_checkpoint_without_loss_weight_loads_as_trained(tmp_path):
+    from exotraj.models.registry import load_predictor, model_payload
+
+    P = sinusoid_trials()
+    m = build_predictor("tcn", "cpu", TIMING, FEATURES, normalizer(P), **TINY["tcn"])
+    assert m.config.loss_weight == "label"
+    payload = model_payload(m)
+    payload["config"].pop("loss_weight")  # written before the option: trained with equal weights
+    torch.save(payload, tmp_path / "model.pt")
+    assert load_predictor(tmp_path).config.loss_weight == "step"
+
+
+@pytest.mark.parametrize("name", ["tcn", "fastfm"])
+def test_label_loss_weight_is_the_squared_error_in_label_units(name):
+    """``loss_weight="label"``: the head-space loss equals the mean squared error of the
+    normalised labels (what validation scores), up to the weights' normalisation."""
+    P = sinusoid_trials()
+    m = _fitted(name, P, loss_weight="label", consistency=0.0)
+    obs, tgt = windows(P, stride=97).gather(np.arange(6))
+    o = m.normalize_obs(torch.from_numpy(obs))
+    y = m.normalize_target(torch.from_numpy(tgt))
+    w = m.loss_weights()
+    assert w.shape == (TIMING.pred_steps, 4) and abs(float(w.mean()) - 1) < 1e-5
+    raw = (m.anchor_head.scale / m.targ_std).pow(2)
+    with torch.no_grad():
+        r = m.residual(o, torch.zeros(6, TIMING.pred_steps, 4)) if m.is_flow else m.residual(o)
+        got = float(((r - m.to_residual(o, y)).pow(2) * w).mean())
+        label_mse = float((m.from_residual(o, r) - y).pow(2).mean())
+    assert got == pytest.approx(label_mse / float(raw.mean()), rel=1e-4)
+    if not m.is_flow:
+        with torch.no_grad():
+            loss, _ = m.loss(o, y)
+        assert float(loss) == pytest.approx(got, rel=1e-5)
+    # "step" weighs every per-step-normalised element alike
+    assert build_predictor(name, "cpu", TIMING, FEATURES, m.normalizer, loss_weight="step",
+                           **TINY[name]).loss_weights() is None

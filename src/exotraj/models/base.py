@@ -110,6 +110,16 @@ class Predictor(nn.Module):
         y = self.denormalize_target(self.from_residual(obs_norm, r))
         return consistency_penalty(y, self.timing.dt, self.targ_std[2:]).mean()
 
+    def loss_weights(self) -> Tensor | None:
+        """Weights ``[T_p, 4]`` (mean 1) of the squared error in the head's space, or None for equal
+        weights. ``loss_weight="label"`` with the anchored head: ``(s[k] / sigma_c)^2``, which
+        makes the loss the squared error in globally normalised label units (what validation
+        scores); the absolute head is in those units already."""
+        if self.anchor_head is None or getattr(self.config, "loss_weight", "step") != "label":
+            return None
+        w = (self.anchor_head.scale / self.targ_std).pow(2)
+        return w / w.mean()
+
     # -- interface ---------------------------------------------------------------------------
     def residual(self, obs_norm: Tensor, noise: Tensor | None = None) -> Tensor:  # pragma: no cover
         raise NotImplementedError
@@ -118,10 +128,12 @@ class Predictor(nn.Module):
         return self.from_residual(obs_norm, self.residual(obs_norm, noise))
 
     def loss(self, obs_norm: Tensor, y_norm: Tensor, generator: torch.Generator | None = None):
-        """Regression: mean squared error in the head's space (per-step normalised when anchored),
-        plus the angle-velocity consistency term."""
+        """Regression: mean squared error in the head's space (per-step normalised when anchored,
+        weighed by :meth:`loss_weights`), plus the angle-velocity consistency term."""
         r = self.residual(obs_norm)
-        mse = (r - self.to_residual(obs_norm, y_norm)).pow(2).mean()
+        se = (r - self.to_residual(obs_norm, y_norm)).pow(2)
+        lw = self.loss_weights()
+        mse = (se * lw).mean() if lw is not None else se.mean()
         w = float(getattr(self.config, "consistency", 0.0))
         cons = self.consistency(obs_norm, r) if w > 0 else torch.zeros((), device=r.device)
         return mse + w * cons, {"mse": mse.detach(), "consistency": cons.detach()}

@@ -35,6 +35,7 @@ class _Cfg:
 
 
 HEADS = ("anchored", "absolute")
+LOSS_WEIGHTS = ("step", "label")
 
 
 @dataclass(frozen=True)
@@ -47,12 +48,19 @@ class HeadConfig(_Cfg):
     ``lin_lags``: observation steps the linear part reads (the newest ones).
     ``rel_inputs``: also give the network the hip angles relative to the last observation.
     ``consistency``: weight of the angle-velocity consistency term in the training loss.
+    ``loss_weight``: how the squared error in the head's space is weighed over horizon steps and
+    channels: ``"label"`` (default: by ``(s[k] / sigma_c)^2``, so that the loss is the squared
+    error in globally normalised label units: the validation metric, and the paper's loss, where
+    late steps weigh most as in ADE) or ``"step"`` (every per-step-normalised element alike;
+    checkpoints written before this option were trained so). Chosen on a validation subject:
+    fast FM, combined ADE@40 0.9656 (label) vs 0.9785 (step).
     """
 
     head: str = "anchored"
     lin_lags: int = 40
     rel_inputs: bool = True
     consistency: float = 0.1
+    loss_weight: str = "label"
 
     def _check_head(self):
         if self.head not in HEADS:
@@ -60,6 +68,9 @@ class HeadConfig(_Cfg):
         _pos_int(self, "lin_lags")
         if not float(self.consistency) >= 0:
             raise ConfigError(f"{type(self).__name__}.consistency must be >= 0, got {self.consistency!r}")
+        if self.loss_weight not in LOSS_WEIGHTS:
+            raise ConfigError(f"{type(self).__name__}.loss_weight must be one of {LOSS_WEIGHTS}, "
+                              f"got {self.loss_weight!r}")
 
     def __post_init__(self):
         self._check_head()

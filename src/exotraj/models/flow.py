@@ -49,9 +49,11 @@ def sample_t(n: int, generator: torch.Generator | None = None, device=None, loc:
     return torch.sigmoid(z)
 
 
-def sq_norm(a: Tensor) -> Tensor:
-    """Per-sample squared norm averaged over elements: ``||a||^2 / numel(a[0])``, shape ``[B]``."""
-    return a.pow(2).flatten(1).mean(1)
+def sq_norm(a: Tensor, weight: Tensor | None = None) -> Tensor:
+    """Per-sample squared norm averaged over elements: ``||a||^2 / numel(a[0])``, shape ``[B]``;
+    with ``weight`` (broadcast to ``a[0]``, mean 1) each element's square is weighed."""
+    sq = a.pow(2) if weight is None else a.pow(2) * weight
+    return sq.flatten(1).mean(1)
 
 
 def one_step(v: VelocityFn, x: Tensor) -> Tensor:
@@ -72,42 +74,46 @@ def euler(v: VelocityFn, x: Tensor, steps: int) -> Tensor:
 
 
 def fastfm_loss(v_pair: Callable[[Tensor, Tensor, Tensor, Tensor], tuple[Tensor, Tensor | None]],
-                x: Tensor, y: Tensor, t: Tensor, alpha: float) -> tuple[Tensor, Tensor, Tensor]:
+                x: Tensor, y: Tensor, t: Tensor, alpha: float,
+                weight: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor]:
     """The fast-FM loss of SPEC section 2 for given noise ``x``, targets ``y`` and times ``t``.
 
     ``v_pair(x_t, t, x, t0)`` returns the field at ``(x_t, t)`` and, if ``alpha > 0``, at
     ``(x, t0 = 0)`` (``None`` otherwise): one call, so a model can share its condition encoding
     (t in the decoder) or batch both evaluations together (t in the encoder).
+    ``weight``: optional element weights of both squared norms (:func:`sq_norm`).
     Returns ``(loss, fm_term, onestep_term)``, each a scalar.
     """
     xt = interpolate(x, y, t)
     t0 = torch.full_like(t, JUMP_T)
     v_t, v_0 = v_pair(xt, t, x, t0 if alpha > 0 else None)
-    fm = sq_norm(v_t - target_velocity(x, y)).mean()
+    fm = sq_norm(v_t - target_velocity(x, y), weight).mean()
     if alpha > 0:
         y_hat = x + v_0
-        os_ = sq_norm(y - y_hat).mean()
+        os_ = sq_norm(y - y_hat, weight).mean()
     else:
         os_ = torch.zeros((), dtype=x.dtype, device=x.device)
     return fm + alpha * os_, fm, os_
 
 
 def fastfm_loss_x(x_pair: Callable[[Tensor, Tensor, Tensor, Tensor], tuple[Tensor, Tensor | None]],
-                  x: Tensor, y: Tensor, t: Tensor, alpha: float) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
+                  x: Tensor, y: Tensor, t: Tensor, alpha: float,
+                  weight: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
     """The fast-FM loss with an x-predicting network (``x_hat(x_t, t | c)`` estimates ``y``).
 
     The field is ``v = (x_hat - x_t) / (1 - t)``, so ``||v - (y - x)||^2 = ||x_hat - y||^2 /
     (1 - t)^2``; we drop the ``1 / (1 - t)^2`` weight (it explodes near ``t = 1``) and regress
     ``x_hat`` on ``y`` at every ``t``: ``L = E_t ||x_hat(x_t, t) - y||^2 + alpha ||x_hat(x, 0) - y||^2``,
-    where the one-step jump ``x + v(x, 0)`` is ``x_hat(x, 0)`` exactly.
+    where the one-step jump ``x + v(x, 0)`` is ``x_hat(x, 0)`` exactly. ``weight`` as in
+    :func:`fastfm_loss`.
     Returns ``(loss, fm_term, onestep_term, one_step_prediction or None)``.
     """
     xt = interpolate(x, y, t)
     t0 = torch.full_like(t, JUMP_T)
     o_t, o_0 = x_pair(xt, t, x, t0 if alpha > 0 else None)
-    fm = sq_norm(o_t - y).mean()
+    fm = sq_norm(o_t - y, weight).mean()
     if alpha > 0:
-        os_ = sq_norm(y - o_0).mean()
+        os_ = sq_norm(y - o_0, weight).mean()
     else:
         os_ = torch.zeros((), dtype=x.dtype, device=x.device)
     return fm + alpha * os_, fm, os_, o_0

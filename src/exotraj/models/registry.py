@@ -167,6 +167,8 @@ def predictor_from_payload(payload: dict, where: str = "model") -> Predictor:
             # written before the anchored head existed: absolute outputs, no extra inputs
             conf.update(LEGACY_HEAD, **({"pred": "v", "traj_gate": False, "recent": 0} if name in ("fastfm", "fm")
                                         else {"recent": 0} if name == "transformer" else {}))
+        if "head" in conf:
+            conf.setdefault("loss_weight", "step")  # written before the loss weights existed
         for key, default in _RETIRED.items():  # options that no longer exist, saved at their default
             if key in conf and conf.pop(key) != default:
                 raise ExotrajError(f"{where}: saved with {key}={payload['config'][key]!r}, an option this exotraj "

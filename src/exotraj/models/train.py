@@ -36,10 +36,10 @@ class TrainConfig:
     The defaults are the recommended recipe on 2 CPU cores (one torch thread per run): 3000
     steps of 128 windows, AdamW 1e-3 with 200 warm-up steps and a cosine to 5 %, weight EMA
     0.999 (validation and the saved model use the averaged weights), gradient clipping at
-    norm 1, a 10-minute cap. Augmentations (offsets, amplitude, time warp) are off by default."""
+    norm 1, a 20-minute cap. Augmentations (offsets, amplitude, time warp) are off by default."""
 
     max_steps: int = 3000
-    max_minutes: float | None = 10.0
+    max_minutes: float | None = 20.0
     batch_size: int = 128
     lr: float = 1e-3
     weight_decay: float = 1e-4

@@ -172,11 +172,12 @@ class FlowPredictor(Predictor):
         x = torch.randn(y.shape, generator=generator, device=y.device, dtype=y.dtype)
         t = flow.sample_t(B, generator, y.device, self.config.t_loc, self.config.t_scale).to(y.dtype)
         alpha = float(self.config.alpha)
+        lw = self.loss_weights()
         if self.config.pred == "v":
-            loss, fm, os_ = flow.fastfm_loss(self._out_pair(self.net_input(obs_norm)), x, y, t, alpha)
+            loss, fm, os_ = flow.fastfm_loss(self._out_pair(self.net_input(obs_norm)), x, y, t, alpha, lw)
             y_hat = None
         else:
-            loss, fm, os_, y_hat = flow.fastfm_loss_x(self._out_pair(self.net_input(obs_norm)), x, y, t, alpha)
+            loss, fm, os_, y_hat = flow.fastfm_loss_x(self._out_pair(self.net_input(obs_norm)), x, y, t, alpha, lw)
         logs = {"fm": fm.detach(), "onestep": os_.detach()}
         w = float(self.config.consistency)
         if w > 0 and y_hat is not None:
