@@ -36,7 +36,9 @@ class TrainConfig:
     The defaults are the recommended recipe on 2 CPU cores (one torch thread per run): 3000
     steps of 128 windows, AdamW 1e-3 with 200 warm-up steps and a cosine to 5 %, weight EMA
     0.999 (validation and the saved model use the averaged weights), gradient clipping at
-    norm 1, a 20-minute cap. Augmentations (offsets, amplitude, time warp) are off by default."""
+    norm 1, a 20-minute cap; amplitude augmentation 0.2 and time warp 0.25 (inputs and labels
+    alike; chosen on a validation subject, fast FM combined ADE@40 0.9130 against 0.9656 without
+    augmentation); angle-offset augmentation is off."""
 
     max_steps: int = 3000
     max_minutes: float | None = 20.0
@@ -51,8 +53,8 @@ class TrainConfig:
     patience: int = 8
     seed: int = 0
     offset_aug_rad: float = 0.0
-    amplitude_aug: float = 0.0
-    time_warp_aug: float = 0.0
+    amplitude_aug: float = 0.2
+    time_warp_aug: float = 0.25
     ema: float = 0.999
     num_threads: int | None = None
     log_every: int = 10
