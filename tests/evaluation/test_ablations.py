@@ -82,3 +82,15 @@ def test_ablation_cache_is_keyed_by_data_and_budget(data, tmp_path):
     logs.clear()
     ab.train_or_load(data, tmp_path, 40, 1.0, replace(TINY, max_steps=6), log=logs.append)
     assert any("retraining" in m for m in logs) and not any(m.startswith("reusing") for m in logs)
+
+
+def test_ablation_cache_key_follows_the_training_recipe(data, monkeypatch):
+    """A change of the recipe's defaults (say, the augmentation) retrains cached models."""
+    from dataclasses import replace
+
+    before = ab.cache_key(40, 1.0, data, TINY)
+    assert before["recipe"] == TINY.train_config().to_dict()
+    recipe = TINY.train_config
+    monkeypatch.setattr(ab.Budget, "train_config", lambda self, seed=0: replace(recipe(seed), amplitude_aug=0.0))
+    after = ab.cache_key(40, 1.0, data, TINY)
+    assert after != before and after["recipe"]["amplitude_aug"] == 0.0

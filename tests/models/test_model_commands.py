@@ -58,12 +58,21 @@ def test_compare_table_and_loso(tmp_path, capsys):
         assert f"| {m} |" in text
     res = json.loads(js.read_text())
     assert len(res["folds"][0]["rows"]) == 6      # fm at two NFEs
+    # the budget table has one row per trained run, with its own step count
+    budget = text.split("Budget and training of every run:")[1].split("\n\n")[1].splitlines()
+    assert len(budget) == 2 + 5
+    for r in res["folds"][0]["results"]:
+        assert any(line.startswith(f"| {r['model']} (seed {r['seed']}) | {r['train']['steps']} |") for line in budget)
     assert main(["compare", *DATA, "--train-subjects", "S01,S02", "--test-subjects", "S03", "--loso",
                  "--models", "fastfm,lstm", "--json", str(js), "--max-windows", "20", "--latency-n", "3", *BASE, *FLOW,
                  "--set", "hidden=16", "--set", "layers=1"]) == 0
     res = json.loads(js.read_text())
     assert len(res["folds"]) == 3 and {r["folds"] for r in res["loso_summary"]} == {3}
-    assert "±" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "±" in out
+    per_fold = out.split("per fold:")[1].strip().splitlines()
+    assert [line.split(" | ")[0] for line in per_fold[2:]] == ["| S01", "| S02", "| S03"]
+    assert per_fold[0].count("|") == 4            # held-out subject, fastfm NFE 1, lstm
 
 
 def test_obs_steps_ablation(tmp_path, capsys):

@@ -519,6 +519,61 @@ def markdown_seed_table(summary: list[dict], set_name: str = "crosssub") -> str:
     return "\n".join(lines)
 
 
+def _run_label(r: dict) -> str:
+    return r["model"] if r.get("seed") is None else f"{r['model']} (seed {r['seed']})"
+
+
+def markdown_budget(results: list[dict]) -> str:
+    """What each run got and did: steps, what stopped it, minutes, speed, size, gradient clipping."""
+    lines = ["| run | steps | stopped by | train min | windows/s | parameters | best val MSE | grad norm median "
+             "| clipped |", "|" + "---|" * 9]
+    for r in results:
+        t = r["train"]
+        g = t.get("grad_norm") or {}
+        clipped = g.get("clipped_fraction")
+        lines.append(f"| {_run_label(r)} | {t['steps']} | {t['stopped']} | {_f(t['train_minutes'], 1)} | "
+                     f"{_f(t.get('windows_per_s'), 0)} | {t['n_parameters']:,} | {_f(t.get('best_val'))} | "
+                     f"{_f(g.get('median'), 2)} | {'—' if clipped is None else f'{100 * clipped:.0f} %'} |")
+    return "\n".join(lines)
+
+
+def markdown_uncertainty(results: list[dict]) -> str:
+    """Coverage of the sampled spread (raw and calibrated) per flow run, combined channels."""
+    lines = ["| run | NFE | raw coverage mean ± 2 std | calibrated 50 % interval covers | calibrated 95 % interval "
+             "covers | Spearman(spread, error) | spread scale (angle l, r, vel l, r) |", "|" + "---|" * 7]
+    for r in results:
+        for set_name, u in (r.get("uncertainty") or {}).items():
+            if not u.get("available"):
+                continue
+            c = u["groups"]["combined"]
+            cal = c.get("calibrated_coverage") or {}
+            lines.append(f"| {_run_label(r)} | {u['nfe']} | {_f(c['coverage_2std'], 3)} | {_f(cal.get('50'), 3)} | "
+                         f"{_f(cal.get('95'), 3)} | {_f(c['spearman_spread_error'], 3)} | "
+                         f"{', '.join(f'{x:.1f}' for x in c['spread_scale'])} |")
+    return "\n".join(lines)
+
+
+def markdown_loso_folds(res: dict, metric=("ade", "combined", "40")) -> str:
+    """Per held-out subject, the CrossSub figure of every (model, NFE) of a LOSO compare."""
+    cols: list[str] = []
+    cells: dict = {}
+    for fold in res["folds"]:
+        held = ",".join(fold["test_subjects"])
+        for r in fold["rows"]:
+            if "crosssub" not in r:
+                continue
+            name = r["model"] if r["nfe"] is None else f"{r['model']} NFE {r['nfe']}"
+            if name not in cols:
+                cols.append(name)
+            m, g, h = metric
+            cells[(held, name)] = r["crosssub"][m][g].get(h)
+    folds = [",".join(f["test_subjects"]) for f in res["folds"]]
+    lines = ["| held-out subject | " + " | ".join(cols) + " |", "|" + "---|" * (len(cols) + 1)]
+    for held in folds:
+        lines.append(f"| {held} | " + " | ".join(_f(cells.get((held, c))) for c in cols) + " |")
+    return "\n".join(lines)
+
+
 def _accepts(name: str, key: str) -> bool:
     from dataclasses import fields
 
@@ -564,6 +619,7 @@ def cmd_compare(args) -> int:
             lines.append(f"| {r['model']} | {r['nfe'] or '—'} | {r['folds']} | {a20['mean']:.4f} ± {a20['std']:.4f} | "
                          f"{a40['mean']:.4f} ± {a40['std']:.4f} | {100 * rp['mean']:.2f} ± {100 * rp['std']:.2f} |")
         parts.append("\n".join(lines))
+        parts.append("CrossSub combined ADE 40 per fold:\n\n" + markdown_loso_folds(res))
     else:
         rows = res["folds"][0]["rows"]
         parts.append("CrossSub, mean ± std over seeds (sorted by combined ADE 40):\n\n"
@@ -571,6 +627,10 @@ def cmd_compare(args) -> int:
         parts.append("InDist, mean ± std over seeds:\n\n" + markdown_seed_table(res["folds"][0]["seed_summary"], "indist"))
         parts.append("Every run:\n\n" + markdown_table(rows))
         parts.append("CrossSub by channel group:\n\n" + markdown_groups(rows))
+        parts.append("Budget and training of every run:\n\n" + markdown_budget(res["folds"][0]["results"]))
+        unc = markdown_uncertainty(res["folds"][0]["results"])
+        if unc.count("\n") > 1:
+            parts.append("Uncertainty (flow models, sampled trajectories):\n\n" + unc)
     text = "\n\n".join(parts)
     print(text)
     if args.json:

@@ -98,12 +98,14 @@ def run_name(pred_steps: int, alpha: float) -> str:
 
 def cache_key(pred_steps: int, alpha: float, data: Data, budget: Budget) -> dict:
     """Everything that decides an ablation model besides its folder name: a cached model is
-    reused only when its saved key equals this one (other data or budget: retrained)."""
+    reused only when its saved key equals this one (other data, budget or training recipe, such as
+    the default augmentation: retrained)."""
     import exotraj
 
     return {"pred_steps": pred_steps, "alpha": float(alpha), "dataset": data.dataset, "root": str(data.root),
             "train": list(data.train_subjects), "test": list(data.test_subjects),
-            "preprocess": data.prep.to_dict(), "budget": dataclasses.asdict(budget), "version": exotraj.__version__}
+            "preprocess": data.prep.to_dict(), "budget": dataclasses.asdict(budget),
+            "recipe": budget.train_config().to_dict(), "version": exotraj.__version__}
 
 
 def train_or_load(data: Data, runs_dir: Path, pred_steps: int = 40, alpha: float = 1.0,
