@@ -124,3 +124,28 @@ def test_bad_device_specs(spec):
 
     with pytest.raises(ExotrajError):
         open_device(spec)
+
+
+class _ResetSocket:
+    """recv hands out ``chunks`` in turn, then raises a connection reset."""
+
+    def __init__(self, chunks):
+        self.chunks = list(chunks)
+
+    def recv(self, n):
+        if self.chunks:
+            return self.chunks.pop(0)
+        raise ConnectionResetError(104, "Connection reset by peer")
+
+
+def test_sim_reset_after_the_hosts_stop_is_a_clean_end_and_before_it_an_error():
+    from exotraj.runtime.devices.tcp import TcpSimulator, encode
+
+    data = np.zeros((10, len(DEFAULT_CHANNELS)))
+    after = TcpSimulator(data)
+    after._recv(_ResetSocket([encode(STOP, 1, np.zeros(0))]))  # STOP read, then the reset
+    after._recv(_ResetSocket([]))
+    assert after.stopped_by_host and after._stop and after.error is None
+    before = TcpSimulator(data)
+    before._recv(_ResetSocket([]))
+    assert before._stop and not before.stopped_by_host and "ConnectionResetError" in before.error

@@ -286,6 +286,13 @@ class TcpSimulator:
                 data = s.recv(65536)
             except (BlockingIOError, InterruptedError):
                 return
+            except ConnectionResetError as e:
+                # after the host's STOP a reset is just its close (unread frames discarded);
+                # before it, the host went away: an error
+                self._stop = True
+                if not self.stopped_by_host:
+                    self.error = f"{type(e).__name__}: {e}"
+                return
             if not data:
                 self._stop = True
                 return
