@@ -303,14 +303,17 @@ def _f(x, nd=4):
     return "—" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f"{x:.{nd}f}"
 
 
+def _run_label(r: dict) -> str:
+    return r["model"] if r.get("seed") is None else f"{r['model']} (seed {r['seed']})"
+
+
 def table_rows(results: list[dict]) -> list[dict]:
     """One row per (model, NFE) from compare results."""
     rows = []
     for r in results:
         for nfe in r["nfes"]:
             sets = r["by_nfe"][str(nfe)]
-            label = r["model"] if r.get("seed") is None else f"{r['model']} (seed {r['seed']})"
-            row = {"model": label, "nfe": nfe if r["is_flow"] else None, "latency_ms": r["latency_ms"][str(nfe)],
+            row = {"model": _run_label(r), "nfe": nfe if r["is_flow"] else None, "latency_ms": r["latency_ms"][str(nfe)],
                    "train_minutes": r["train"]["train_minutes"], "steps": r["train"]["steps"],
                    "n_parameters": r["train"]["n_parameters"]}
             for s in ("indist", "crosssub"):
@@ -519,10 +522,6 @@ def markdown_seed_table(summary: list[dict], set_name: str = "crosssub") -> str:
     return "\n".join(lines)
 
 
-def _run_label(r: dict) -> str:
-    return r["model"] if r.get("seed") is None else f"{r['model']} (seed {r['seed']})"
-
-
 def markdown_budget(results: list[dict]) -> str:
     """What each run got and did: steps, what stopped it, minutes, speed, size, gradient clipping."""
     lines = ["| run | steps | stopped by | train min | windows/s | parameters | best val MSE | grad norm median "
@@ -538,7 +537,8 @@ def markdown_budget(results: list[dict]) -> str:
 
 
 def markdown_uncertainty(results: list[dict]) -> str:
-    """Coverage of the sampled spread (raw and calibrated) per flow run, combined channels."""
+    """Coverage of the sampled spread (raw and calibrated) per flow run, combined channels; "" when
+    no run sampled."""
     lines = ["| run | NFE | raw coverage mean ± 2 std | calibrated 50 % interval covers | calibrated 95 % interval "
              "covers | Spearman(spread, error) | spread scale (angle l, r, vel l, r) |", "|" + "---|" * 7]
     for r in results:
@@ -550,11 +550,12 @@ def markdown_uncertainty(results: list[dict]) -> str:
             lines.append(f"| {_run_label(r)} | {u['nfe']} | {_f(c['coverage_2std'], 3)} | {_f(cal.get('50'), 3)} | "
                          f"{_f(cal.get('95'), 3)} | {_f(c['spearman_spread_error'], 3)} | "
                          f"{', '.join(f'{x:.1f}' for x in c['spread_scale'])} |")
-    return "\n".join(lines)
+    return "\n".join(lines) if len(lines) > 2 else ""
 
 
 def markdown_loso_folds(res: dict, metric=("ade", "combined", "40")) -> str:
     """Per held-out subject, the CrossSub figure of every (model, NFE) of a LOSO compare."""
+    m, g, h = metric
     cols: list[str] = []
     cells: dict = {}
     for fold in res["folds"]:
@@ -565,7 +566,6 @@ def markdown_loso_folds(res: dict, metric=("ade", "combined", "40")) -> str:
             name = r["model"] if r["nfe"] is None else f"{r['model']} NFE {r['nfe']}"
             if name not in cols:
                 cols.append(name)
-            m, g, h = metric
             cells[(held, name)] = r["crosssub"][m][g].get(h)
     folds = [",".join(f["test_subjects"]) for f in res["folds"]]
     lines = ["| held-out subject | " + " | ".join(cols) + " |", "|" + "---|" * (len(cols) + 1)]
@@ -629,7 +629,7 @@ def cmd_compare(args) -> int:
         parts.append("CrossSub by channel group:\n\n" + markdown_groups(rows))
         parts.append("Budget and training of every run:\n\n" + markdown_budget(res["folds"][0]["results"]))
         unc = markdown_uncertainty(res["folds"][0]["results"])
-        if unc.count("\n") > 1:
+        if unc:
             parts.append("Uncertainty (flow models, sampled trajectories):\n\n" + unc)
     text = "\n\n".join(parts)
     print(text)

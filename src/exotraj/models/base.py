@@ -22,6 +22,7 @@ from torch import Tensor, nn
 
 from exotraj.data.normalize import Normalizer
 from exotraj.errors import ConfigError, ExotrajError
+from exotraj.models.flow import sq_norm
 from exotraj.models.head import AnchoredHead, angle_pairs, consistency_penalty
 from exotraj.timing import Timing
 
@@ -131,9 +132,7 @@ class Predictor(nn.Module):
         """Regression: mean squared error in the head's space (per-step normalised when anchored,
         weighed by :meth:`loss_weights`), plus the angle-velocity consistency term."""
         r = self.residual(obs_norm)
-        se = (r - self.to_residual(obs_norm, y_norm)).pow(2)
-        lw = self.loss_weights()
-        mse = (se * lw).mean() if lw is not None else se.mean()
+        mse = sq_norm(r - self.to_residual(obs_norm, y_norm), self.loss_weights()).mean()
         w = float(getattr(self.config, "consistency", 0.0))
         cons = self.consistency(obs_norm, r) if w > 0 else torch.zeros((), device=r.device)
         return mse + w * cons, {"mse": mse.detach(), "consistency": cons.detach()}
