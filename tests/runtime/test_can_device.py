@@ -44,11 +44,11 @@ def _traj(trial):
 class Rig:
     """Host bus + simulator bus on one virtual channel, the simulator in a thread."""
 
-    def __init__(self, name, trial, faults=None, signs=(1.0, 1.0), **dev_kw):
+    def __init__(self, name, trial, faults=None, signs=(1.0, 1.0), schedule=None, **dev_kw):
         self.host = can.Bus(interface="virtual", channel=name)
         self.motor_bus = can.Bus(interface="virtual", channel=name)
         self.sim = MotorSimulator(self.motor_bus, [1, 2], LIM, trajectory=_traj(trial), faults=faults,
-                                  signs=list(signs)).start()
+                                  signs=list(signs), schedule=schedule).start()
         kw = {"reply_wait_s": 0.5, **dev_kw}
         self.dev = CanDevice(CanDeviceConfig(**kw), bus=self.host)
 
@@ -499,3 +499,20 @@ def test_clear_faults_lets_a_kind_be_reported_again(rig):
     dev.clear_faults()
     dev._fault("can_reply_late", 0, "after the re-arm")
     assert "after the re-arm" in dev.pop_fault()
+
+
+def test_wrong_length_and_unknown_id_frames_are_counted_and_ignored(rig):
+    """Frames of a foreign node, replies naming a motor id the device does not have and frames of
+    the wrong length are counted and never decoded: no fault, assistance goes on."""
+    from exotraj.runtime.hardware.fault_schedule import FaultSchedule, ScheduledFault as F
+
+    r = rig(schedule=FaultSchedule((F(0.0, "wrong_length", 600.0), F(0.0, "unknown_id", 600.0, motor=2))))
+    s, lp = _loop(r.dev, duration_s=2.0)
+    assert s["faults"] == [] and s["safety_events"] == []
+    c = s["can"]
+    # every command reply of both motors brings a 6-byte frame; motor 2's two unknown-id frames
+    assert c["wrong_length_frames"] == r.sim.injected["wrong_length"] >= 2 * 390
+    assert c["unknown_id_frames"] == r.sim.injected["unknown_id"] >= 2 * 390
+    assert c["replies"] >= 2 * 395  # the real replies decoded as before
+    assert np.abs(_torque(lp)[100:]).max() > 0.5
+    _check_sent_torque(r, lp)

@@ -239,7 +239,8 @@ def test_nan_sample_fades_within_100ms_and_rearms_after_clear_s(gait_trial):
     assert s["fault"] is None and s["rearms"] == {"count": 1, "by": {"auto": 1},
                                                    "list": [{"tick": f["cleared_tick"], "how": "auto",
                                                              "kind": "sensor_nan"}]}
-    assert s["fault_policy"] == {"clear_s": 0.5, "max_rearms_per_minute": 6, "latch_all": False, "latched": False}
+    assert s["fault_policy"] == {"clear_s": 0.5, "fade_s": 0.1, "max_rearms_per_minute": 6, "latch_all": False,
+                                 "latched": False}
     # the ramp-in starts from zero: the first torque after the re-arm is at most one rate-limit step
     first = int(np.flatnonzero(np.abs(tq[f["cleared_tick"]:]).max(axis=1) > 0)[0]) + f["cleared_tick"]
     assert np.abs(tq[first]).max() <= lp.cfg.safety.rate_limit_nm_s * DT + 1e-12
@@ -435,7 +436,8 @@ def test_cli_flags_on_a_recorded_glitch(glitch_file, capsys):
     s = json.loads(capsys.readouterr().out)
     for key in ("ticks", "safety_events", "fault", "stop_reason", "faults", "rearms", "fault_events"):
         assert key in s
-    assert s["fault_policy"] == {"clear_s": 0.25, "max_rearms_per_minute": 2, "latch_all": False, "latched": False}
+    assert s["fault_policy"] == {"clear_s": 0.25, "fade_s": 0.1, "max_rearms_per_minute": 2, "latch_all": False,
+                                 "latched": False}
     f = s["faults"][0]
     assert (f["tick"], f["kind"], f["class"], f["cleared_tick"]) == (1277, "sensor_jump", "transient", 1277 + 50)
     assert set(f) >= {"tick", "kind", "class", "cleared_tick"} and s["rearms"]["count"] == 1

@@ -241,3 +241,61 @@ def test_trajectory_given_directly_gets_the_same_rule(buses):
     bad[0, 2] = np.nan
     with pytest.raises(ExotrajError, match="sample 0"):
         MotorSimulator(buses[1], [1, 2], ak.limits_for("ak80-9"), trajectory=bad)
+
+
+def _sched(*faults):
+    from exotraj.runtime.hardware.fault_schedule import FaultSchedule
+
+    return FaultSchedule(tuple(faults))
+
+
+def test_scheduled_faults_by_time_silent_extra_frames_error(buses):
+    """A schedule by time (t = 0 at the first enter frame): silent answers nothing, special frames
+    included; wrong_length and unknown_id add frames besides the reply; error sets the code."""
+    from exotraj.runtime.hardware.fault_schedule import ScheduledFault as F
+    from exotraj.runtime.hardware.motor_sim import FOREIGN_NODE_ID, UNKNOWN_MOTOR_ID
+
+    host, bus = buses
+    sim = MotorSimulator(bus, [1, 2], LIM, trajectory=_traj(), schedule=_sched(
+        F(0.0, "silent", 60.0, motor=2), F(0.0, "wrong_length", 60.0, motor=1), F(0.0, "unknown_id", 60.0, motor=1),
+        F(0.0, "error", 60.0, motor=1, code=3), F(0.0, "imu_jump", 60.0)))
+    assert [f.kind for f in sim.schedule] == ["silent", "wrong_length", "unknown_id", "error"]  # no IMU kind
+    for mid in (1, 2):
+        _send(host, mid, ak.ENTER_MOTOR_MODE)
+    sim.process()
+    assert sim.t0_unix is not None
+    for _ in range(3):
+        _send(host, 1, ak.encode_command(LIM, t=1.0))
+        _send(host, 2, ak.encode_command(LIM, t=1.0))
+    sim.process()
+    got = _replies(host)
+    replies = [m for m in got if m.arbitration_id == 0 and len(m.data) == 8 and m.data[0] in (1, 2)]
+    assert {m.data[0] for m in replies} == {1}  # motor 2 silent: not even the enter reply
+    assert len(replies) == 4  # enter + 3 commands of motor 1
+    assert all(ak.decode_reply(LIM, m.data).error == 3 for m in replies)
+    short = [m for m in got if m.arbitration_id == 0 and len(m.data) == 6]
+    foreign = [m for m in got if m.arbitration_id == FOREIGN_NODE_ID]
+    unknown = [m for m in got if m.arbitration_id == 0 and len(m.data) == 8 and m.data[0] == UNKNOWN_MOTOR_ID]
+    assert len(short) == len(foreign) == len(unknown) == 3  # one each per command reply (not the enter reply)
+    st = sim.stats()
+    assert st["silent"] == 4 and st["injected"] == {"wrong_length": 3, "unknown_id": 6}
+
+
+def test_schedule_window_ends(buses):
+    """A scheduled fault lasts its duration: replies come back after it."""
+    import time
+
+    from exotraj.runtime.hardware.fault_schedule import ScheduledFault as F
+
+    host, bus = buses
+    sim = MotorSimulator(bus, [1], LIM, trajectory=_traj(), schedule=_sched(F(0.0, "lost", 0.05)))
+    _send(host, 1, ak.ENTER_MOTOR_MODE)
+    sim.process()
+    _replies(host)
+    _send(host, 1, ak.encode_command(LIM, t=0.5))
+    sim.process()
+    assert _replies(host) == [] and sim.counts["lost"] == 1
+    time.sleep(0.06)
+    _send(host, 1, ak.encode_command(LIM, t=0.5))
+    sim.process()
+    assert len(_replies(host)) == 1

@@ -1,8 +1,10 @@
 """``exotraj fault-replay``: recorded trials through the loop on the virtual clock, every fault
-latching against the fault policy (:mod:`exotraj.evaluation.fault_replay`).
+latching against the fault policy (:mod:`exotraj.evaluation.fault_replay`); ``exotraj soak``:
+the loop over CAN in real time with faults injected on a schedule (:mod:`exotraj.evaluation.soak`).
 
     exotraj fault-replay --root ../shared/datasets/hipexo-kang [--model RUN_DIR] [--sweep-model RUN_DIR]
                          [--out docs/results/fault_policy]
+    exotraj soak --model RUN_DIR --replay RECORDING [--duration 1800] [--schedule FILE] --out DIR
 """
 
 from __future__ import annotations
@@ -32,6 +34,29 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "holding the glitch does to the predictions after a re-arm")
     f.add_argument("--out", default=None, help="write OUT.json and OUT.md (default: JSON on stdout)")
     f.set_defaults(func=cmd_fault_replay)
+
+    k = sub.add_parser("soak", help="the loop over CAN in real time (motor-sim, run, IMU over TCP: three processes) "
+                                    "with faults injected on a schedule; what was detected, faded, re-armed, latched")
+    k.add_argument("--model", required=True, help="RUN_DIR of a trained predictor (or fake:extrapolate)")
+    k.add_argument("--replay", required=True, help="recording the motors and the IMU link follow (a trial file)")
+    k.add_argument("--duration", type=float, default=1800.0, help="seconds of the run (default 1800)")
+    k.add_argument("--schedule", default=None,
+                   help="fault schedule (TOML, docs/hardware.md; default: every kind twice, one fault every 90 s "
+                        "from 60 s)")
+    k.add_argument("--scale", type=float, default=1.0,
+                   help="multiply the schedule's start times by this (e.g. 0.03: the 30-minute schedule in 60 s)")
+    k.add_argument("--cycles", type=int, default=2, help="the default schedule: every kind this many times")
+    k.add_argument("--rearm-after", type=float, default=3.0,
+                   help="the operator re-arms (SIGUSR1) this long after a latching fault ended (s)")
+    k.add_argument("--rt", action="store_true",
+                   help="SCHED_FIFO: the simulators at priority 20 (they stand in for firmware), the loop at 10 "
+                        "(exotraj run --rt-priority 10); needs the privilege to set it")
+    k.add_argument("--out", default="runs/soak", help="folder of the schedule, the MCAP log and the processes' output")
+    k.add_argument("--json", default=None, help="write the report here")
+    k.add_argument("--markdown", default=None, help="write the tables here")
+    k.add_argument("run_args", nargs=argparse.REMAINDER,
+                   help="after --: further `exotraj run` flags (e.g. -- --controller pd)")
+    k.set_defaults(func=cmd_soak)
 
 
 def cmd_fault_replay(args: argparse.Namespace) -> int:
@@ -75,3 +100,30 @@ def cmd_fault_replay(args: argparse.Namespace) -> int:
     out.with_suffix(".md").write_text(to_markdown(res, sweep, res["command"] or ""))
     say(f"fault-replay: wrote {out.with_suffix('.json')} and {out.with_suffix('.md')}")
     return 0
+
+
+def cmd_soak(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from exotraj.evaluation.soak import SoakConfig, markdown, ok, run_soak
+    from exotraj.runtime.hardware.fault_schedule import load_schedule, soak_schedule
+
+    schedule = load_schedule(args.schedule) if args.schedule else soak_schedule(cycles=args.cycles)
+    if args.scale != 1.0:
+        schedule = schedule.scaled(args.scale)
+    extra = tuple(a for a in args.run_args if a != "--")
+    cfg = SoakConfig(model=args.model, replay=args.replay, duration_s=args.duration, schedule=schedule,
+                     out_dir=args.out, rearm_after_s=args.rearm_after, run_args=extra,
+                     sim_rt_priority=20 if args.rt else None, rt_priority=10 if args.rt else None)
+    report = run_soak(cfg)
+    report["command"] = "exotraj " + " ".join(sys.argv[1:])
+    report["passed"] = ok(report)
+    table = markdown(report)
+    print(table)
+    for path, text in ((args.json, json.dumps(report, indent=1, default=float) + "\n"), (args.markdown, table)):
+        if path:
+            Path(path).parent.mkdir(parents=True, exist_ok=True)
+            Path(path).write_text(text)
+    print(f"soak: {'every injected fault handled as the policy says' if report['passed'] else 'FAILED: see the table'}",
+          file=sys.stderr)
+    return 0 if report["passed"] else 1

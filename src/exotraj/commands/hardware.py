@@ -37,6 +37,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--fault", action="append", default=[],
                    help="inject KIND@COMMAND[xCOUNT][:motor=ID][:code=N][:value=C][:delay=N]; KIND lost, late, "
                         "error, over_temperature, bus_error (repeatable)")
+    m.add_argument("--faults", default=None, metavar="SCHEDULE",
+                   help="fault schedule by time (TOML, docs/hardware.md): its motor kinds lost, late, error, "
+                        "over_temperature, bus_error, wrong_length, unknown_id, silent")
     m.add_argument("--duration", type=float, default=None, help="seconds to serve (default: until interrupted)")
     m.add_argument("--json", action="store_true")
     m.set_defaults(func=cmd_motor_sim)
@@ -148,9 +151,12 @@ def cmd_motor_sim(args: argparse.Namespace) -> int:
         raise ExotrajError("motor-sim: give --replay RECORDING (the joints follow it, or with --plant the "
                            "simulated wearer tracks it)")
     lim = ak.limits_for(args.motor_model, args.motor_firmware)
+    from exotraj.runtime.hardware.fault_schedule import load_schedule
+
     faults = [parse_fault(f) for f in args.fault]
+    schedule = load_schedule(args.faults) if args.faults else None
     bus = open_bus(args.interface, args.channel)
-    kw = dict(advance=args.advance, signs=signs, faults=faults)
+    kw = dict(advance=args.advance, signs=signs, faults=faults, schedule=schedule)
     if args.plant:
         from exotraj.runtime.devices.cosim import CosimConfig, CosimDevice
 
@@ -160,6 +166,8 @@ def cmd_motor_sim(args: argparse.Namespace) -> int:
         sim = MotorSimulator.from_recording(bus, ids, lim, args.replay, args.dataset, **kw)
     if not args.json:
         print(f"motor-sim: motors {ids} ({args.motor_model}) on {args.interface}:{args.channel}", file=sys.stderr)
+    # the schedule's t = 0, for whoever aligns it with the run (exotraj soak reads this line)
+    sim.on_motor_mode = lambda t: print(f"motor-sim: motor mode entered at {t:.6f}", file=sys.stderr, flush=True)
     signal.signal(signal.SIGTERM, lambda *_: sim.request_stop())
     try:
         stats = sim.serve(args.duration)

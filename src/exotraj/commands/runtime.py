@@ -88,6 +88,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--dataset", default=None)
     t.add_argument("--duration", type=float, default=None, help="seconds to stream (loops the recording)")
     t.add_argument("--connect-timeout", type=float, default=30.0)
+    t.add_argument("--faults", default=None, metavar="SCHEDULE",
+                   help="fault schedule (TOML, docs/hardware.md): its IMU kinds imu_silent / imu_jump by time")
     t.add_argument("--json", action="store_true")
     t.set_defaults(func=cmd_tcp_sim)
 
@@ -279,9 +281,13 @@ def _print_summary(s: dict) -> None:
 def cmd_tcp_sim(args: argparse.Namespace) -> int:
     from exotraj.runtime.devices.tcp import TcpSimulator
 
+    from exotraj.runtime.hardware.fault_schedule import load_schedule
+
+    schedule = load_schedule(args.faults) if args.faults else None
     sim = TcpSimulator.from_replay(args.replay, dataset=args.dataset, host=args.host, port=args.port,
                                    duration_s=args.duration, loop=args.duration is not None,
-                                   connect_timeout_s=args.connect_timeout)
+                                   connect_timeout_s=args.connect_timeout, schedule=schedule)
+    sim.on_stream = lambda t: print(f"tcp-sim: streaming from {t:.6f}", file=sys.stderr, flush=True)
     stats = sim.run()
     print(json.dumps(stats) if args.json else
           f"sent {stats['sent']} sensor frames, received {stats['torque_frames']} torque frames, "

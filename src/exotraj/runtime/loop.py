@@ -111,6 +111,8 @@ class RuntimeLoop:
         self._req_id = 0
         self._pending_since = 0
         self.wall_s = 0.0
+        self.rss_mb: dict[str, float | None] = {}
+        self.t0_unix: float | None = None
         self.rt_priority_applied: bool | None = None
         self.deadlines: Deadlines | None = None
 
@@ -154,7 +156,7 @@ class RuntimeLoop:
                 break  # a predictor that fails will fail in the loop and be reported there
 
     def run(self) -> dict:
-        from exotraj.runtime.summary import summarize
+        from exotraj.runtime.summary import resident_mb, summarize
 
         cfg = self.cfg
         n_ticks = None if cfg.duration_s is None else int(round(cfg.duration_s / self.timing.dt))
@@ -187,6 +189,8 @@ class RuntimeLoop:
             gc.collect()
             gc.freeze()
             w0 = time.perf_counter()
+            self.rss_mb["start"] = resident_mb()  # after warm-up: what the loop itself then adds
+            self.t0_unix = time.time()  # tick 0, to align what other processes saw with the ticks
             self.deadlines = Deadlines(self.clock, self.timing.dt)
             while True:
                 try:
@@ -195,6 +199,7 @@ class RuntimeLoop:
                 except KeyboardInterrupt:
                     self._stop_flag = True  # fade out, then stop
             self.wall_s = time.perf_counter() - w0
+            self.rss_mb["end"] = resident_mb()
         finally:
             if old_sched is not None:
                 try:

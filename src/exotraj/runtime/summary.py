@@ -16,6 +16,8 @@ controller's torque: state ok, ramp-in included).
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 
 from exotraj.data.channels import HIP_ANGLE
@@ -126,7 +128,8 @@ def fault_summary(safety, table: np.ndarray | None = None, col: dict | None = No
         "rearms": {"count": sum(safety.n_rearms.values()), "by": dict(safety.n_rearms),
                    "list": [dict(r) for r in safety.rearms]},
         "fault_events": [dict(e) for e in safety.transitions],
-        "fault_policy": {"clear_s": cfg.clear_s, "max_rearms_per_minute": cfg.max_rearms_per_minute,
+        "fault_policy": {"clear_s": cfg.clear_s, "fade_s": cfg.fade_s,
+                         "max_rearms_per_minute": cfg.max_rearms_per_minute,
                          "latch_all": cfg.latch_all, "latched": bool(safety.latched and safety.faulted)},
     }
     if table is not None and col is not None and "safety_state" in col:
@@ -140,6 +143,25 @@ def _backend(predictor) -> dict:
     src = getattr(predictor, "exotraj_source", None)
     return {"name": src[1] if src else type(predictor).__name__,
             "note": getattr(predictor, "exotraj_backend_note", None)}
+
+
+def resident_mb() -> float | None:
+    """This process's resident memory (MiB), from ``/proc/self/statm``; None where there is none."""
+    try:
+        with open("/proc/self/statm") as f:
+            pages = int(f.read().split()[1])
+    except (OSError, ValueError, IndexError):
+        return None
+    return round(pages * os.sysconf("SC_PAGE_SIZE") / 2**20, 2)
+
+
+def memory_summary(loop) -> dict:
+    """Resident memory of the loop's process (MiB) when the ticks started and when they ended, and
+    its peak (``getrusage``); an inference worker process is not included."""
+    import resource
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+    return {"start": loop.rss_mb.get("start"), "end": loop.rss_mb.get("end"), "peak": round(peak, 2)}
 
 
 def summarize(loop) -> dict:
@@ -191,6 +213,8 @@ def summarize(loop) -> dict:
         "rt_priority_applied": loop.rt_priority_applied,
         "device": loop.device.stats() if hasattr(loop.device, "stats") else {},
         "timing": loop.timing.to_dict(),
+        "resident_memory_mb": memory_summary(loop),
+        "t0_unix": loop.t0_unix,
     }
     out.update(fault_summary(loop.safety, table, col))
     if hasattr(loop.device, "can_stats"):  # frames, lost / late replies, error codes, bus errors

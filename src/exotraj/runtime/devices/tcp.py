@@ -238,12 +238,15 @@ class TcpSimulator:
 
     ``faults`` maps a frame index to ``truncate`` (send half the frame), ``corrupt`` (flip a payload
     byte), ``reorder`` (send it after the next one), ``duplicate`` (send it twice) or ``garbage``
-    (random bytes before it).
+    (random bytes before it). ``schedule`` (:class:`exotraj.runtime.hardware.fault_schedule.FaultSchedule`,
+    its IMU kinds; t = frame index x ``dt``) makes the link ``imu_silent`` (no frame) or
+    ``imu_jump`` (accelerometer and gyroscope channels offset by the fault's value) for a while.
     """
 
     def __init__(self, data: np.ndarray, host: str = "127.0.0.1", port: int = 5555, dt: float = 0.005,
                  channels: tuple[str, ...] | None = None, duration_s: float | None = None, loop: bool = False,
-                 faults: dict[int, str] | None = None, realtime: bool = True, connect_timeout_s: float = 10.0) -> None:
+                 faults: dict[int, str] | None = None, realtime: bool = True, connect_timeout_s: float = 10.0,
+                 schedule=None) -> None:
         self.data = np.asarray(data, dtype=np.float64)
         self.channel_names = tuple(channels or DEFAULT_CHANNELS)
         if self.data.ndim != 2 or self.data.shape[1] != len(self.channel_names):
@@ -251,6 +254,13 @@ class TcpSimulator:
         self.host, self.port, self.dt = host, port, dt
         self.duration_s, self.loop, self.realtime = duration_s, loop, realtime
         self.faults = dict(faults or {})
+        self.schedule = tuple(schedule.of("imu")) if schedule is not None else ()
+        self._imu_cols = np.array([i for i, c in enumerate(self.channel_names) if "accel" in c or "gyro" in c],
+                                  dtype=np.int64)
+        self.silent_frames = 0
+        self.t0_unix: float | None = None  # frame 0 (the schedule's t = 0) in Unix time
+        self.on_stream = None  # called once with t0_unix when frame 0 is due
+        self.jumped_frames = 0
         self.connect_timeout_s = connect_timeout_s
         self.decoder = FrameDecoder({TORQUE: 8, STOP: 0})
         self.torques: list[tuple[int, float, float]] = []
@@ -322,8 +332,22 @@ class TcpSimulator:
                 if self._stop:
                     break
                 dl.wait()
-                seq += 1
+                if k == 0:
+                    self.t0_unix = time.time()
+                    if self.on_stream is not None:
+                        self.on_stream(self.t0_unix)
                 row = self.data[k % n]
+                sched = [f for f in self.schedule if f.active(k * self.dt)] if self.schedule else ()
+                if any(f.kind == "imu_silent" for f in sched):
+                    self.silent_frames += 1
+                    self._recv(s)
+                    dl.end()
+                    continue
+                for f in sched:  # imu_jump
+                    row = row.copy()
+                    row[self._imu_cols] += f.amount()
+                    self.jumped_frames += 1
+                seq += 1
                 frame = encode(SENSOR, seq, np.concatenate([[k * self.dt], row]))
                 kind = self.faults.get(k)
                 chunks = [frame]
@@ -384,4 +408,5 @@ class TcpSimulator:
         tq = np.array([(a, b) for _, a, b in self.torques]) if self.torques else np.zeros((0, 2))
         return {"sent": self.sent, "torque_frames": len(self.torques), "stopped_by_host": self.stopped_by_host,
                 "max_abs_torque_nm": float(np.abs(tq).max()) if len(tq) else 0.0,
-                "rx": dict(self.decoder.counts), "error": self.error}
+                "rx": dict(self.decoder.counts), "silent_frames": self.silent_frames,
+                "jumped_frames": self.jumped_frames, "t0_unix": self.t0_unix, "error": self.error}

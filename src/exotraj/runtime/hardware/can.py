@@ -16,6 +16,12 @@ error code, a temperature above ``temperature_limit_c``, and bus errors (error f
 send or receive). While a reply is missing the tick gets no new frame (the loop holds the last
 sample). Replies are counted per motor against commands sent, since the MIT reply carries no
 sequence number: ``k`` replies arriving together answer ``k`` commands, ``k - 1`` of them late.
+
+Frames that are no reply of this device are counted and never decoded: ``other_frames`` (our
+own commands echoed back, addressed to a motor), ``unknown_id_frames`` (an identifier that is
+neither the host nor a motor, or a reply naming a motor id this device does not have) and
+``wrong_length_frames`` (a frame to the host that is not 8 bytes). None of them is a fault: a
+foreign node on the bus does not make the motors' state unknown.
 """
 
 from __future__ import annotations
@@ -240,6 +246,7 @@ class CanDevice:
         self.channel_names = motor_channels()
         self.sample_rate_hz = cfg.sample_rate_hz
         self._idx = {m.motor_id: i for i, m in enumerate(self.sides)}
+        self._motor_ids = frozenset(self._idx)
         self._sign = np.array([float(m.sign) for m in self.sides])
         self._offset = np.array([m.offset_rad for m in self.sides])
         tmax = min(-self.lim.t_min, self.lim.t_max)
@@ -275,7 +282,7 @@ class CanDevice:
         self.reply_us = _Samples()  # reply receive time after the tick's commands went out
         self.counts = {"frames_sent": 0, "frames_received": 0, "replies": 0, "lost_replies": 0, "late_replies": 0,
                        "missing_ticks": 0, "bus_errors": 0, "other_frames": 0, "extended_frames": 0,
-                       "over_temperature": 0}
+                       "wrong_length_frames": 0, "unknown_id_frames": 0, "over_temperature": 0}
         self.error_codes: dict[str, int] = {}
         self.max_temperature_c = np.full(n, -np.inf)
         self.closed_with: list[str] = []
@@ -350,8 +357,16 @@ class CanDevice:
                             f"{ak.FIRMWARE_REFUSED['v3']}")
                 continue
             data = msg.data
-            if msg.arbitration_id != host or len(data) < 8 or data[0] not in idx:
-                self.counts["other_frames"] += 1  # our own commands echoed, other nodes
+            if msg.arbitration_id != host:
+                # our own commands echoed (udp_multicast, a loop-back socket) are addressed to a
+                # motor; any other id is no node of this device: counted, never decoded
+                self.counts["other_frames" if msg.arbitration_id in self._motor_ids else "unknown_id_frames"] += 1
+                continue
+            if len(data) != 8:  # a reply is 8 bytes (MIT mode, every firmware version): never decoded
+                self.counts["wrong_length_frames"] += 1
+                continue
+            if data[0] not in idx:  # addressed to us from a motor id this device does not have
+                self.counts["unknown_id_frames"] += 1
                 continue
             i = idx[data[0]]
             if msg.timestamp and self._sent_wall:  # kernel receive time (socketcan, udp_multicast)

@@ -18,7 +18,12 @@ clamped to the model's range; outside it, zero. The joint moves
 Temperature follows a first-order model (heating with torque squared). :class:`SimFault` injects,
 per motor and command index: ``lost`` (no reply), ``late`` (the reply held back ``delay``
 commands), ``error`` (error ``code`` in the replies), ``over_temperature`` (temperature
-``value``), ``bus_error`` (an error frame instead of the reply).
+``value``), ``bus_error`` (an error frame instead of the reply). A schedule by time
+(:mod:`.fault_schedule`, ``exotraj motor-sim --faults FILE``; t = 0 at the host's first
+enter-motor-mode frame) injects those and ``wrong_length`` (a 6-byte frame to the host besides
+each reply), ``unknown_id`` (a frame from an identifier that is no node, and a reply naming a
+motor id the host does not have, besides each reply) and ``silent`` (nothing answered, special
+frames included). Injected extra frames are counted in ``injected_frames``.
 
 Non-finite samples of a replayed trajectory (NaN, inf: gaps in a recording) hold the last finite
 value of their channel, with one ``RuntimeWarning`` naming the first such sample; a trajectory
@@ -43,9 +48,14 @@ from exotraj.data.channels import HIP_ANGLE, HIP_VELOCITY
 from exotraj.errors import ConfigError, ExotrajError
 from exotraj.runtime.hardware import ak_codec as ak
 from exotraj.runtime.hardware.can import require_python_can
+from exotraj.runtime.hardware.fault_schedule import FaultSchedule, ScheduledFault
 from exotraj.timing import Timing
 
 FAULT_KINDS = ("lost", "late", "error", "over_temperature", "bus_error")
+#: the identifier of the foreign node that ``unknown_id`` makes talk (no AK motor or host uses it)
+FOREIGN_NODE_ID = 0x6A5
+#: the motor id named by an ``unknown_id`` reply to the host
+UNKNOWN_MOTOR_ID = 0x7E
 
 
 @dataclass(frozen=True)
@@ -151,7 +161,8 @@ class MotorSimulator:
                  mode: str = "replay", advance: str = "command", sides: list[int] | None = None,
                  signs: list[float] | None = None, host_id: int = 0, faults: list[SimFault] | None = None,
                  timing: Timing | None = None, ambient_c: float = 25.0, heat_c_per_nm2: float = 0.05,
-                 thermal_tau_s: float = 60.0, plant=None, source: str = "trajectory") -> None:
+                 thermal_tau_s: float = 60.0, plant=None, source: str = "trajectory",
+                 schedule: FaultSchedule | None = None) -> None:
         require_python_can()
         import can
 
@@ -177,9 +188,14 @@ class MotorSimulator:
         self._sign_of = {mid: self.signs[i] for i, mid in enumerate(motor_ids)}
         self.host_id = host_id
         self.faults = list(faults or [])
+        self.schedule: tuple[ScheduledFault, ...] = (schedule or FaultSchedule()).of("motor")
+        self._t0: float | None = None  # the schedule's t = 0: the first enter-motor-mode frame
+        self.t0_unix: float | None = None  # the same instant in Unix time (aligns the schedule with a run)
+        self.on_motor_mode = None
+        self.injected: dict[str, int] = {}  # extra frames sent per scheduled kind  # called once with t0_unix at the first enter-motor-mode frame
         self.ambient_c, self.heat, self.tau_th = ambient_c, heat_c_per_nm2, thermal_tau_s
         self.counts = {"received": 0, "replies": 0, "lost": 0, "late": 0, "error_frames": 0, "ignored": 0,
-                       "handled_over_1ms": 0}
+                       "injected_frames": 0, "silent": 0, "handled_over_1ms": 0}
         self.max_lag_s = 0.0
         self.max_gc_s = 0.0
         self._thread: threading.Thread | None = None
@@ -240,7 +256,14 @@ class MotorSimulator:
         m.temperature += self.dt * (self.heat * m.tau * m.tau - (m.temperature - self.ambient_c) / self.tau_th)
 
     # -- frames -------------------------------------------------------------------------------------
-    def _reply_data(self, m: SimMotor, k: int | None = None) -> bytes:
+    def scheduled(self, motor_id: int) -> list[ScheduledFault]:
+        """The scheduled faults of this motor active now."""
+        if not self.schedule or self._t0 is None:
+            return []
+        t = time.monotonic() - self._t0
+        return [f for f in self.schedule if f.active(t, motor_id)]
+
+    def _reply_data(self, m: SimMotor, k: int | None = None, sched=()) -> bytes:
         """The reply to command ``k`` (None: to a special frame)."""
         temp, err = m.temperature, 0
         for f in self.faults:
@@ -249,7 +272,29 @@ class MotorSimulator:
                     err = f.code
                 elif f.kind == "over_temperature":
                     temp = f.value
+        for f in sched:
+            if f.kind == "error":
+                err = f.code
+            elif f.kind == "over_temperature":
+                temp = f.amount()
         return ak.encode_reply(self.lim, m.id, m.position, m.v, m.tau, temp, err)
+
+    def _send_extra(self, m: SimMotor, data: bytes, sched) -> None:
+        """The frames ``wrong_length`` / ``unknown_id`` add besides a reply."""
+        for f in sched:
+            if f.kind == "wrong_length":
+                frames = [(self.host_id, data[:6])]
+            elif f.kind == "unknown_id":
+                frames = [(FOREIGN_NODE_ID, data), (self.host_id, bytes([UNKNOWN_MOTOR_ID]) + data[1:])]
+            else:
+                continue
+            for arb, d in frames:
+                try:
+                    self.bus.send(self.can.Message(arbitration_id=arb, data=d, is_extended_id=False))
+                    self.counts["injected_frames"] += 1
+                    self.injected[f.kind] = self.injected.get(f.kind, 0) + 1
+                except self.can.CanError as e:
+                    self.error = f"send failed: {e}"
 
     def _send(self, data: bytes | None, error_frame: bool = False) -> None:
         if error_frame:
@@ -283,11 +328,19 @@ class MotorSimulator:
             if kind == "enter":
                 m.enabled, m.commands, m.t_enter = True, 0, time.monotonic()
                 self.plant_ticks = 0
+                if self._t0 is None:
+                    self._t0, self.t0_unix = m.t_enter, time.time()
+                    if self.on_motor_mode is not None:
+                        self.on_motor_mode(self.t0_unix)
             elif kind == "exit":
                 m.enabled, m.tau = False, 0.0
             else:
                 m.zero = m.p_raw
-            self._send(self._reply_data(m))
+            sched = self.scheduled(m.id)
+            if any(f.kind == "silent" for f in sched):
+                self.counts["silent"] += 1
+                return
+            self._send(self._reply_data(m, sched=sched))
             return
         p_des, v_des, kp, kd, t_ff = ak.decode_command(self.lim, data)
         pos = m.position
@@ -326,19 +379,25 @@ class MotorSimulator:
         """The reply to the motor's command ``k``, as the injected faults make it."""
         while m.held and m.held[0][0] <= k:  # late replies due now go first
             self._send(m.held.pop(0)[1])
-        active = [f for f in self.faults if f.active(m.id, k)]
+        sched = self.scheduled(m.id)
+        active = [f for f in self.faults if f.active(m.id, k)] + sched
+        if any(f.kind == "silent" for f in active):
+            self.counts["silent"] += 1
+            return
         if any(f.kind == "lost" for f in active):
             self.counts["lost"] += 1
             return
         if any(f.kind == "bus_error" for f in active):
             self._send(None, error_frame=True)
             return
+        data = self._reply_data(m, k, sched)
         late = [f for f in active if f.kind == "late"]
         if late:
             self.counts["late"] += 1
-            m.held.append((k + late[0].delay, self._reply_data(m, k)))
-            return
-        self._send(self._reply_data(m, k))
+            m.held.append((k + late[0].delay, data))
+        else:
+            self._send(data)
+        self._send_extra(m, data, sched)
 
     def process(self, timeout: float = 0.0) -> int:
         """Handle every frame waiting on the bus (the first wait up to ``timeout``); frames handled."""
@@ -400,6 +459,6 @@ class MotorSimulator:
                              "max_abs_torque_nm": round(max((abs(t) for t in cmds), default=0.0), 6),
                              "last_torque_nm": cmds[-1] if cmds else None,
                              "temperature_c": round(m.temperature, 2)}
-        return {**self.counts, "max_handling_lag_ms": round(self.max_lag_s * 1e3, 3),
+        return {**self.counts, "t0_unix": self.t0_unix, "injected": dict(self.injected), "max_handling_lag_ms": round(self.max_lag_s * 1e3, 3),
                 "max_gc_pause_ms": round(self.max_gc_s * 1e3, 3), "motors": per,
                 "error": self.error}

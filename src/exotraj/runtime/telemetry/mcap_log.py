@@ -343,32 +343,46 @@ def _records(path: Path):
             yield rec
 
 
-def read_mcap(path: str | Path) -> dict:
-    """``{"topics": {topic: [messages]}, "log_times": {topic: [ns]}, "metadata": {name: dict},
-    "schemas": {topic: dict}}`` of every message that can be read (a crashed run's file too)."""
+def iter_mcap(path: str | Path):
+    """Every record of a run's MCAP file that can be read (a crashed run's file too), one at a time,
+    as ``("channel", topic, (message_encoding, schema_encoding, schema dict or None))``,
+    ``("message", topic, (log_time_ns, raw bytes))`` or ``("metadata", name, dict)``: long runs are
+    read without holding every message."""
     from mcap.records import Channel, Message, Metadata, Schema
 
     require_mcap()
     schemas, channels = {}, {}
-    out = {"topics": {}, "log_times": {}, "metadata": {}, "schemas": {}, "encodings": {}}
     for rec in _records(Path(path)):
         if isinstance(rec, Schema):
             schemas[rec.id] = rec
         elif isinstance(rec, Channel):
             channels[rec.id] = rec
             s = schemas.get(rec.schema_id)
-            out["schemas"][rec.topic] = json.loads(s.data) if s is not None and s.data else None
-            out["encodings"][rec.topic] = (rec.message_encoding, s.encoding if s is not None else None)
-            out["topics"].setdefault(rec.topic, [])
-            out["log_times"].setdefault(rec.topic, [])
+            yield ("channel", rec.topic, (rec.message_encoding, s.encoding if s is not None else None,
+                                          json.loads(s.data) if s is not None and s.data else None))
         elif isinstance(rec, Message):
             ch = channels.get(rec.channel_id)
-            if ch is None:
-                continue
-            out["topics"][ch.topic].append(json.loads(rec.data))
-            out["log_times"][ch.topic].append(rec.log_time)
+            if ch is not None:
+                yield ("message", ch.topic, (rec.log_time, rec.data))
         elif isinstance(rec, Metadata):
-            out["metadata"][rec.name] = dict(rec.metadata)
+            yield ("metadata", rec.name, dict(rec.metadata))
+
+
+def read_mcap(path: str | Path) -> dict:
+    """``{"topics": {topic: [messages]}, "log_times": {topic: [ns]}, "metadata": {name: dict},
+    "schemas": {topic: dict}}`` of every message that can be read (a crashed run's file too)."""
+    out = {"topics": {}, "log_times": {}, "metadata": {}, "schemas": {}, "encodings": {}}
+    for what, name, val in iter_mcap(path):
+        if what == "channel":
+            out["schemas"][name] = val[2]
+            out["encodings"][name] = val[:2]
+            out["topics"].setdefault(name, [])
+            out["log_times"].setdefault(name, [])
+        elif what == "message":
+            out["topics"][name].append(json.loads(val[1]))
+            out["log_times"][name].append(val[0])
+        else:
+            out["metadata"][name] = val
     return out
 
 
