@@ -13,9 +13,7 @@ from rt_helpers import run
 pytest.importorskip("foxglove", reason="foxglove-sdk not installed (pip install 'exotraj[live]')")
 websockets = pytest.importorskip("websockets", reason="websockets not installed (a test dependency of the live view)")
 
-from exotraj.runtime.telemetry.live import LiveView  # noqa: E402
-
-SUBPROTOCOL = "foxglove.sdk.v1"  # the subprotocol foxglove-sdk servers accept
+from exotraj.runtime.telemetry.live import SUBPROTOCOL, LiveView  # noqa: E402
 
 
 async def _client(url, trigger, want_topics, timeout=10.0):
@@ -75,3 +73,23 @@ def test_live_is_decimated(gait_trial):
     finally:
         view.stop()
     assert n1 >= len(view.topics.topics) and n2 == 0
+
+
+def test_live_accepts_only_the_sdk_subprotocol(gait_trial):
+    """foxglove-sdk 0.30.3 refuses a client offering only foxglove.websocket.v1 (older viewers)
+    at the handshake; offering both, as current viewers do, it picks foxglove.sdk.v1."""
+    s, lp, _ = run([gait_trial])
+    view = LiveView(lp, port=0).start()
+
+    async def offer(protocols):
+        try:
+            async with websockets.connect(view.url, subprotocols=protocols) as ws:
+                return ws.subprotocol
+        except websockets.exceptions.InvalidStatus as e:
+            return e.response.status_code
+
+    try:
+        assert asyncio.run(offer(["foxglove.websocket.v1"])) == 400
+        assert asyncio.run(offer(["foxglove.sdk.v1", "foxglove.websocket.v1"])) == SUBPROTOCOL
+    finally:
+        view.stop()

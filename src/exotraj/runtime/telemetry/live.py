@@ -4,12 +4,18 @@ Foxglove WebSocket (``foxglove-sdk``), which Foxglove and Lichtblick open as a l
 Decimated so the tick is unaffected: a thread of its own wakes ``rate_hz`` times a second, takes
 the latest row the tick thread has committed to the run's table (it never touches the tick's
 state otherwise), and publishes it on each per-tick topic (:class:`~.mcap_log.TickTopics`), plus
-the newest prediction and new safety events. JSON messages with the same JSON schemas as the
-MCAP file, so a layout made on a log works live too.
+the newest prediction and new safety events. JSON messages with the same JSON schemas (and
+schema names) as the MCAP file, so a layout made on a log works live too.
+
+foxglove-sdk 0.30.3's server accepts only the WebSocket subprotocol ``foxglove.sdk.v1`` (and its
+``foxglove.sdk.v1.1``); a client offering only the older name ``foxglove.websocket.v1`` (the same
+protocol, renamed) is refused at the handshake with HTTP 400. README "Viewing a run" lists which
+viewers connect.
 """
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
@@ -18,6 +24,8 @@ import numpy as np
 from exotraj.errors import ExotrajError
 from exotraj.validation import check_positive
 from exotraj.runtime.telemetry.mcap_log import EVENT_SCHEMA, PREDICTION_SCHEMA, TickTopics, prediction_message
+
+SUBPROTOCOL = "foxglove.sdk.v1"  # the only one the server accepts (see the module doc)
 
 
 def require_foxglove():
@@ -45,7 +53,7 @@ class LiveView:
         self.published = 0
         self._last_tick = -1
         self._n_pred = 0
-        self._n_events = 0
+        self._n_events = self._n_notes = 0
         self.error: str | None = None
 
     def start(self) -> "LiveView":
@@ -56,14 +64,20 @@ class LiveView:
         except Exception as e:  # the port taken, no permission
             raise ExotrajError(f"--live {self.host}:{self.port}: cannot start the WebSocket server ({e})") from None
         self.port = self._server.port
-        for topic in self.topics.topics:
-            self._channels[topic] = fg.Channel(topic, schema=self.topics.schema(topic), context=self._ctx)
-        self._channels["/exo/prediction"] = fg.Channel("/exo/prediction", schema=PREDICTION_SCHEMA, context=self._ctx)
-        self._channels["/exo/events"] = fg.Channel("/exo/events", schema=EVENT_SCHEMA, context=self._ctx)
+        schemas = {t: self.topics.schema(t) for t in self.topics.topics}
+        schemas.update({"/exo/prediction": PREDICTION_SCHEMA, "/exo/events": EVENT_SCHEMA})
+        for topic, schema in schemas.items():
+            self._channels[topic] = self._channel(topic, schema)
         self.t0_ns = time.time_ns()
         self._thread = threading.Thread(target=self._work, name="exotraj-live", daemon=True)
         self._thread.start()
         return self
+
+    def _channel(self, topic: str, schema: dict):
+        # named as in the MCAP file ("exo.torque"); a bare dict schema gets a random name
+        sch = self.fg.Schema(name=topic.strip("/").replace("/", "."), encoding="jsonschema",
+                             data=json.dumps(schema).encode())
+        return self.fg.Channel(topic, schema=sch, message_encoding="json", context=self._ctx)
 
     @property
     def url(self) -> str:
@@ -97,12 +111,13 @@ class LiveView:
             base, session, pred = preds[-1]
             self._channels["/exo/prediction"].log(prediction_message(base, session, pred, self.loop.timing.dt))
             n += 1
-        events = self.loop.safety.events
-        while self._n_events < len(events):
-            e = events[self._n_events]
-            self._channels["/exo/events"].log({"tick": int(e["tick"]), "kind": "fault", "reason": str(e["reason"])})
-            self._n_events += 1
-            n += 1
+        for kind, items, attr in (("fault", self.loop.safety.events, "_n_events"),
+                                  ("note", self.loop.safety.notes, "_n_notes")):  # as in the MCAP file
+            while getattr(self, attr) < len(items):
+                e = items[getattr(self, attr)]
+                self._channels["/exo/events"].log({"tick": int(e["tick"]), "kind": kind, "reason": str(e["reason"])})
+                setattr(self, attr, getattr(self, attr) + 1)
+                n += 1
         self.published += n
         return n
 
