@@ -239,7 +239,7 @@ class TcpSimulator:
     ``faults`` maps a frame index to ``truncate`` (send half the frame), ``corrupt`` (flip a payload
     byte), ``reorder`` (send it after the next one), ``duplicate`` (send it twice) or ``garbage``
     (random bytes before it). ``schedule`` (:class:`exotraj.runtime.hardware.fault_schedule.FaultSchedule`,
-    its IMU kinds; t = frame index x ``dt``) makes the link ``imu_silent`` (no frame) or
+    its IMU kinds; t = 0 at frame 0, on the simulator's clock) makes the link ``imu_silent`` (no frame) or
     ``imu_jump`` (accelerometer and gyroscope channels offset by the fault's value) for a while.
     """
 
@@ -333,11 +333,13 @@ class TcpSimulator:
                     break
                 dl.wait()
                 if k == 0:
-                    self.t0_unix = time.time()
+                    self.t0_unix, t0_ns = time.time(), clock.now_ns()
                     if self.on_stream is not None:
                         self.on_stream(self.t0_unix)
                 row = self.data[k % n]
-                sched = [f for f in self.schedule if f.active(k * self.dt)] if self.schedule else ()
+                # the schedule runs on the clock, not the frame count: a loaded host skips releases
+                t_s = (clock.now_ns() - t0_ns) * 1e-9
+                sched = [f for f in self.schedule if f.active(t_s)] if self.schedule else ()
                 if any(f.kind == "imu_silent" for f in sched):
                     self.silent_frames += 1
                     self._recv(s)
