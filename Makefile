@@ -13,7 +13,8 @@ $(BIN)/python:
 # torch is pinned first so that pip takes the CPU build on disk and never resolves a newer one.
 $(STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/pip install -q torch==2.13.0
-	$(BIN)/pip install -q -e '.[dev,can,live]'
+	$(BIN)/pip install -q -e '.[dev,can,live,sweep]'
+	command -v npm >/dev/null && npm ci --prefix tests/node --ignore-scripts --no-audit --no-fund --silent || true
 	touch $(STAMP)
 
 install: $(STAMP)

@@ -1,7 +1,8 @@
 """The ``exotraj`` command line: a thin dispatcher over :mod:`exotraj.commands`.
 
 Each module in ``exotraj.commands`` defines ``register(subparsers)``, adding its sub-commands
-with ``set_defaults(func=...)``; ``func(args)`` returns the exit code. User errors
+with ``set_defaults(func=...)``; ``func(args)`` returns the exit code. A sub-command with
+``--config FILE.toml`` (:mod:`exotraj.commands.config_file`) takes its defaults from the file. User errors
 (:class:`~exotraj.errors.ExotrajError`) print one line and exit with code 2.
 """
 
@@ -15,7 +16,7 @@ from exotraj import __version__
 from exotraj.errors import ExotrajError
 
 COMMAND_MODULES = ("data", "demo", "models", "control", "runtime", "export", "report", "hardware", "transfer",
-                   "loop", "faults")
+                   "loop", "faults", "sweep")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,7 +38,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from exotraj.commands.config_file import apply_config
+
     parser = build_parser()
+    try:
+        apply_config(parser, argv)  # a sub-command's --config FILE.toml: its defaults, before parsing
+    except ExotrajError as e:
+        print(f"exotraj: error: {e}", file=sys.stderr)
+        return 2
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help()

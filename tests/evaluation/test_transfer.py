@@ -64,7 +64,7 @@ def test_by_time_plan_tests_the_last_part_after_a_gap(prepared):
             if a.trial == t.trial:
                 assert t.start - a.stop == int(5.0 * RATE)
     T.check_disjoint(P, pool, test, min_gap=int(5.0 * RATE))
-    tr, va = T.train_val(T.first_minutes(P, pool, "all", RATE, "S02"), 0.2, 30)
+    tr, va = T.train_val(T.first_minutes(P, pool, "all", RATE, "S02"), 0.2, 30, 1000)
     assert not _samples(tr) & _samples(va) and not (_samples(tr) | _samples(va)) & _samples(test)
 
 
@@ -158,3 +158,179 @@ def test_every_row_runs_at_the_sources_nfe(prepared, tmp_path):
     res = T.run_transfer(tmp_path / "src", data, ["S01"], ["S02"], cfg, tcfg, log=lambda *a: None)
     assert [r["mode"] for r in res["rows"]] == ["zero-shot", "fine-tuned", "from-scratch"]
     assert [r["nfe"] for r in res["rows"]] == [2, 2, 2] and res["nfe"] == 2
+
+
+# -- recording order, validation blocks, gap, seeds ---------------------------------------------------
+def _open_format_trials(tmp_path, starts: dict[str, float], n=400):
+    """Open-format trials of subject S01 whose file time stamps start at ``starts[name]``."""
+    import pandas as pd
+
+    from exotraj.data.readers.open_format import write_trial
+    from exotraj.data.trial import Trial
+
+    t = np.arange(n) / RATE
+    for name, t0 in starts.items():
+        ch = {"hip_flexion_angle_l_rad": 0.3 * np.sin(t), "hip_flexion_angle_r_rad": 0.3 * np.cos(t)}
+        path = write_trial(Trial("S01", name, RATE, ch, np.zeros(n, np.int8)), tmp_path)
+        df = pd.read_parquet(path)
+        df["time_s"] = df["time_s"] + t0
+        df.to_parquet(path, index=False)
+    return prepare_all(load_dataset("exotraj", tmp_path), PreprocessConfig(features="hips-only"))
+
+
+def test_recording_order_follows_the_time_stamps_not_the_keys(tmp_path):
+    # sorted keys: a_first, b_second, c_third; recorded: c_third, a_first, b_second
+    P = _open_format_trials(tmp_path, {"a_first": 500.0, "b_second": 900.0, "c_third": 100.0})
+    order = T.recording_order(P, "S01")
+    assert [o["key"] for o in order] == ["S01/c_third", "S01/a_first", "S01/b_second"]
+    assert {o["source"] for o in order} == {"first-time-stamp"} and [o["start"] for o in order] == [100, 500, 900]
+    # the sidecar's date/clock stamps (the import map's fields) come first where every trial has one
+    for name, clock in (("a_first", "120000"), ("b_second", "080000"), ("c_third", "100000")):
+        side = tmp_path / "S01" / f"{name}.json"
+        meta = json.loads(side.read_text())
+        side.write_text(json.dumps(dict(meta, date="20241010", clock=clock)))
+    order = T.recording_order(P, "S01")
+    assert [o["key"] for o in order] == ["S01/b_second", "S01/c_third", "S01/a_first"]
+    assert {o["source"] for o in order} == {"sidecar-clock"}
+    # the first minutes follow that order
+    cfg = T.TransferConfig(adapt_minutes=(0.01,))
+    pools, _ = T.plan(P, ["S01"], [], replace_split(cfg), RATE)
+    first = T.first_minutes(P, pools["S01"], 0.01, RATE, "S01")
+    assert P[first[0].trial].trial.key == "S01/b_second"
+
+
+def test_recording_order_follows_the_recorded_start_where_every_trial_has_one(tmp_path):
+    # keys a, b, c; file time stamps say c, a, b; the recorded starts (file-name clocks) say b, c, a
+    P = _open_format_trials(tmp_path, {"a_first": 500.0, "b_second": 900.0, "c_third": 100.0})
+    starts = {"a_first": ("1015", "2024-10-10T10:15:00"), "b_second": ("93015", "2024-10-10T09:30:15"),
+              "c_third": ("945", "2024-10-10T09:45:00")}
+    for name, (clock, start) in starts.items():
+        side = tmp_path / "S01" / f"{name}.json"
+        rec = {"date": "20241010", "clock": clock, "start": start, "source": "file name"}
+        side.write_text(json.dumps(dict(json.loads(side.read_text()), recorded=rec)))
+    order = T.recording_order(P, "S01")
+    assert [o["key"] for o in order] == ["S01/b_second", "S01/c_third", "S01/a_first"]
+    assert {o["source"] for o in order} == {"recorded-start"}
+    assert [o["recorded"]["start"] for o in order] == ["2024-10-10T09:30:15", "2024-10-10T09:45:00",
+                                                       "2024-10-10T10:15:00"]
+    assert order[1]["start"] - order[0]["start"] == 14 * 60 + 45
+    # one trial without a start (a clock that is no time of day): the whole subject falls back
+    side = tmp_path / "S01" / "a_first.json"
+    meta = json.loads(side.read_text())
+    side.write_text(json.dumps(dict(meta, recorded=dict(meta["recorded"], clock="1094", start=None))))
+    order = T.recording_order(P, "S01")
+    assert [o["key"] for o in order] == ["S01/c_third", "S01/a_first", "S01/b_second"]
+    assert {o["source"] for o in order} == {"first-time-stamp"}
+    assert order[1]["recorded"]["start"] is None
+
+
+def replace_split(cfg):
+    from dataclasses import replace
+
+    return replace(cfg, split="by-time", test_fraction=0.3, gap_s=0.1)
+
+
+def test_recording_order_without_time_stamps_is_natural_key_order(prepared):
+    from exotraj.data.trial import Trial
+
+    P = []
+    for name in ("trial_10", "trial_2", "trial_1"):
+        ch = {"hip_flexion_angle_l_rad": np.zeros(10), "hip_flexion_angle_r_rad": np.zeros(10)}
+        tr = Trial("S09", name, RATE, ch, np.zeros(10, np.int8))
+        P.append(type(prepared[0])(trial=tr, features=np.zeros((10, 2), np.float32), targets=np.zeros((10, 4))))
+    order = T.recording_order(P, "S09")
+    assert [o["key"] for o in order] == ["S09/trial_1", "S09/trial_2", "S09/trial_10"]
+    assert {o["source"] for o in order} == {"trial-key"}
+
+
+def test_validation_blocks_spread_over_the_minutes_with_guards():
+    segs = [Segment(0, 0, 6000), Segment(1, 100, 6100)]  # one subject: 12000 samples over two trials
+    tr, va = T.train_val(segs, 0.2, guard=30, block=1000)
+    # every 5th block of 1000 samples (the middle one of each group): timeline blocks 2 and 7
+    assert va == [Segment(0, 2000, 3000), Segment(1, 1100, 2100)]
+    got = _samples(tr)
+    assert not got & _samples(va)
+    for v in va:  # nothing of training within the guard of a validation block
+        assert not {(v.trial, i) for i in range(v.start - 30, v.stop + 30)} & got
+    assert len(got) == 12000 - 2000 - 4 * 30
+    # validation is spread: one block in the first half of the minutes, one in the second
+    assert va[0].trial == 0 and va[1].trial == 1
+
+
+def _tiny_source(P, tmp_path, subject="S03", nfe=1):
+    from exotraj.models.registry import build_predictor
+    from exotraj.models.train import fit_normalizer, train_predictor
+    from exotraj.timing import Timing
+
+    feats = tuple(PreprocessConfig(features="hips-only").feature_names)
+    timing = Timing(obs_steps=50)
+    src_ws = WindowSet(P, [Segment(i, 0, len(p)) for i, p in enumerate(P) if p.trial.subject == subject], timing)
+    src = build_predictor("fastfm", "cpu", timing, feats, fit_normalizer(src_ws), d_model=16, n_heads=2,
+                          enc_layers=1, dec_layers=1, d_ff=32)
+    src.nfe = nfe
+    tcfg = TrainConfig(max_steps=2, val_every=1, batch_size=8, warmup_steps=0, num_threads=1)
+    train_predictor(src, src_ws, src_ws, tcfg, tmp_path / "src", progress=False)
+    return tmp_path / "src", feats, tcfg
+
+
+def test_by_time_run_validates_per_subject_enforces_the_gap_and_averages_seeds(prepared, tmp_path, monkeypatch):
+    P = prepared
+    src, feats, tcfg = _tiny_source(P, tmp_path)
+    data = T.TransferData(source=P, adapt=P, features=feats)
+    cfg = T.TransferConfig(adapt_minutes=(0, 0.3), split="by-time", test_fraction=0.3, gap_s=2.0, max_windows=20,
+                           seeds=(0, 1), val_block_s=3.0)
+    res = T.run_transfer(src, data, ["S01", "S02"], [], cfg, tcfg, log=lambda *a: None)
+    # validation blocks from each adaptation subject, not only the last one
+    val_subjects = {k.split("/")[0] for k, _, _ in res["adaptation"]["0.3"]["val"]}
+    assert val_subjects == {"S01", "S02"}
+    assert set(res["adaptation"]["order"]) == {"S01", "S02"}
+    # seeds: the row's ade is the mean over its runs and ade_std their sample spread
+    ft = next(r for r in res["rows"] if r["mode"] == "fine-tuned")
+    assert ft["seeds"] == [0, 1] and [x["seed"] for x in ft["per_seed"]] == [0, 1]
+    for g in ("combined", "angle", "velocity"):
+        for h in ("20", "40"):
+            v = [x["ade"][g][h] for x in ft["per_seed"]]
+            assert ft["ade"][g][h] == pytest.approx(np.mean(v))
+            assert ft["ade_std"][g][h] == pytest.approx(np.std(v, ddof=1))
+    zs = res["rows"][0]
+    assert zs["mode"] == "zero-shot" and zs["seeds"] == []
+    assert all(v == 0.0 for by_h in zs["ade_std"].values() for v in by_h.values())
+    assert "±" in T.markdown_table(res)
+    # --gap-s is what the disjointness check enforces: a pool 1 s from the test data is refused at 2 s
+    real_plan = T.plan
+
+    def close_plan(P_, a, t, c, rate):
+        pools, test = real_plan(P_, a, t, c, rate)
+        pools = {s: [Segment(x.trial, x.start, x.stop + int(1.0 * rate)) for x in segs] for s, segs in pools.items()}
+        return pools, test
+
+    monkeypatch.setattr(T, "plan", close_plan)
+    from dataclasses import replace
+
+    with pytest.raises(ExotrajError, match="closer than 400 samples"):
+        T.run_transfer(src, data, ["S01", "S02"], [], replace(cfg, adapt_minutes=("all",), seeds=()), tcfg,
+                       log=lambda *a: None)
+
+
+def test_nfe_option_sets_every_row(prepared, tmp_path):
+    P = prepared
+    src, feats, tcfg = _tiny_source(P, tmp_path, nfe=1)
+    data = T.TransferData(source=P, adapt=P, features=feats)
+    cfg = T.TransferConfig(adapt_minutes=(0, 0.3), max_windows=20, nfe=3)
+    res = T.run_transfer(src, data, ["S01"], ["S02"], cfg, tcfg, log=lambda *a: None)
+    assert [r["nfe"] for r in res["rows"]] == [3, 3, 3] and res["nfe"] == 3
+
+
+def test_a_legacy_source_fine_tunes_and_trains_from_scratch_with_its_own_loss_weighting(prepared, tmp_path):
+    from exotraj.models.registry import read_payload
+
+    P = prepared
+    src, feats, tcfg = _tiny_source(P, tmp_path)
+    payload = torch.load(src / "model.pt", map_location="cpu", weights_only=True)
+    payload["config"].pop("loss_weight")  # as written before the loss weights existed
+    torch.save(payload, src / "model.pt")
+    data = T.TransferData(source=P, adapt=P, features=feats)
+    cfg = T.TransferConfig(adapt_minutes=(0.3,), max_windows=20)
+    T.run_transfer(src, data, ["S01"], ["S02"], cfg, tcfg, out_dir=tmp_path / "rows", log=lambda *a: None)
+    for mode in ("fine-tuned", "from-scratch"):
+        assert read_payload(tmp_path / "rows" / f"{mode}_0.3min")["config"]["loss_weight"] == "step"

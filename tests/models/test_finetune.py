@@ -211,3 +211,66 @@ def test_parent_saved_before_the_anchored_head_fine_tunes_as_itself(tmp_path):
     np.testing.assert_allclose(model.predict(obs), parent.predict(obs), rtol=0, atol=1e-6)
     child, s = _fit_child(parent_dir, "fastfm", Q, tmp_path / "child")
     assert child.anchor_head is None and read_payload(tmp_path / "child")["config"]["head"] == "absolute"
+
+
+# -- fine-tuning with little data ------------------------------------------------------------------
+def test_refit_toward_parent_is_the_ridge_toward_w0_and_never_worse_on_validation(tmp_path):
+    from exotraj.models.finetune import refit_head_toward_parent
+
+    parent_dir, _ = _parent(tmp_path)
+    Q = _new_data()
+    tr, va = windows(Q, frac=(0.0, 0.7)), windows(Q, frac=(0.75, 1.0), stride=3)
+    model, _ = build_finetune(parent_dir, FEATURES, fit_normalizer(tr))
+    W0 = model.anchor_head.W.clone()
+    v_parent = validation_loss(model, va, val_rows(va, 2048), torch.device("cpu"))
+    # lambda -> infinity is the parent's part itself
+    info = refit_head_toward_parent(model, tr, va, lambdas=(float("inf"),))
+    assert torch.equal(model.anchor_head.W, W0) and info["lambda"] == float("inf")
+    # a huge lambda stays at W0, a tiny one moves away from it: the closed form pulls toward W0
+    refit_head_toward_parent(model, tr, va, lambdas=(1e9,))
+    assert torch.allclose(model.anchor_head.W, W0, atol=1e-5)
+    refit_head_toward_parent(model, tr, va, lambdas=(1e-6,))
+    assert not torch.allclose(model.anchor_head.W, W0, atol=1e-3)
+    # chosen on validation with the parent's part among the candidates: never worse than the parent
+    model, _ = build_finetune(parent_dir, FEATURES, fit_normalizer(tr))
+    info = refit_head_toward_parent(model, tr, va)
+    v = validation_loss(model, va, val_rows(va, 2048), torch.device("cpu"))
+    assert v <= v_parent + 1e-9 and v == pytest.approx(min(info["val_scores"].values()), rel=1e-6)
+    assert info["val_scores"]["inf"] == pytest.approx(v_parent, rel=1e-6)
+
+
+def test_l2sp_pulls_the_fine_tuned_weights_toward_the_parent(tmp_path):
+    from exotraj.models.finetune import add_l2sp
+
+    parent_dir, _ = _parent(tmp_path)
+    Q = _new_data()
+    tr = windows(Q, frac=(0.0, 0.7))
+    p0 = {k: v.detach().clone() for k, v in load_predictor(parent_dir).named_parameters()}
+
+    def drift(weight):
+        torch.manual_seed(0)
+        model, _ = build_finetune(parent_dir, FEATURES, fit_normalizer(tr))
+        add_l2sp(model, weight)
+        obs, tgt = tr.gather(np.arange(8))
+        o, y = model.normalize_obs(torch.from_numpy(obs)), model.normalize_target(torch.from_numpy(tgt))
+        _, logs = model.loss(o, y)
+        if weight:
+            assert logs["l2sp"] == 0.0  # no penalty at the parent's weights
+        train_predictor(model, tr, None, TrainConfig(max_steps=30, batch_size=8, warmup_steps=0, lr=1e-2, ema=0.0,
+                                                     weight_decay=0.0, seed=0, num_threads=1), progress=False)
+        return sum(float((p.detach() - p0[k]).pow(2).sum()) for k, p in model.named_parameters())
+
+    assert drift(1e3) < 0.2 * drift(0.0)
+
+
+def test_finetune_budget_scales_with_the_data_and_keeps_given_fields():
+    from exotraj.models.finetune import FT_LR, FT_MAX_MINUTES, FT_MAX_STEPS, FT_MIN_STEPS, finetune_budget
+
+    base = TrainConfig()
+    one, five = finetune_budget(base, 1.0), finetune_budget(base, 5.0)
+    assert FT_MIN_STEPS <= one.max_steps < five.max_steps <= FT_MAX_STEPS
+    assert finetune_budget(base, 1000.0).max_steps == FT_MAX_STEPS
+    assert one.max_minutes == FT_MAX_MINUTES and one.lr == FT_LR < base.lr
+    assert one.warmup_steps < one.max_steps and one.val_every < one.max_steps
+    kept = finetune_budget(TrainConfig(max_steps=7, lr=5e-3), 1.0, given={"max_steps", "lr"})
+    assert kept.max_steps == 7 and kept.lr == 5e-3 and kept.max_minutes == FT_MAX_MINUTES

@@ -63,3 +63,19 @@ def test_hips_only_in_train_and_compare(tmp_path, capsys):
     for p in saved:
         assert tuple(read_payload(p.parent)["feature_names"]) == FEATURE_PRESETS["hips-only"]
         assert load_predictor(p.parent).n_features == 4
+
+
+def test_init_from_cli_refit_toward_parent_l2sp_and_the_fine_tuning_budget(tmp_path):
+    from exotraj.models.finetune import FT_LR, FT_MAX_MINUTES
+
+    parent = tmp_path / "parent"
+    assert main(["train", "--model", "fastfm", "--train-subjects", "S01,S02", "--out", str(parent),
+                 *BASE, *FLOW]) == 0
+    child = tmp_path / "child"
+    assert main(["train", "--model", "fastfm", "--train-subjects", "S03", "--out", str(child), *BASE,
+                 "--init-from", str(parent), "--refit-head-toward-parent", "--l2sp", "0.1"]) == 0
+    extra = read_payload(child)["extra"]
+    assert extra["linear_refit"]["toward"] == "parent" and "inf" in extra["linear_refit"]["val_scores"]
+    # --max-steps was given and kept; the unset learning rate and time cap are the fine-tuning budget's
+    tc = extra["train_config"]
+    assert tc["max_steps"] == 6 and tc["lr"] == FT_LR and tc["max_minutes"] == FT_MAX_MINUTES

@@ -32,6 +32,26 @@ def _load(args):
     return load_prepared(args.dataset, args.root, args.features, (train_subj + test_subj) if train_subj else None)
 
 
+def _train_data(args):
+    """``(prepared trials, recipe, split, extra record)`` of ``train``: one dataset, or several
+    (``--dataset A,B --root RA,RB``, :mod:`exotraj.data.multi`) whose subjects take the
+    ``DATASET:SUBJECT`` / ``DATASET:*`` selectors."""
+    if "," not in args.dataset:
+        P, prep = _load(args)
+        return P, prep, _split(args, P), {}
+    from exotraj.data.multi import load_multi, parse_datasets
+    from exotraj.data.splits import SplitConfig, make_split
+
+    train_sel, test_sel = O.csv_list(args.train_subjects), O.csv_list(args.test_subjects)
+    md = load_multi(parse_datasets(args.dataset, args.root), args.features,
+                    (train_sel + test_sel) if train_sel else None)
+    test_subj = md.resolve(test_sel)
+    train_subj = md.resolve(train_sel) or [s for s in sorted({p.trial.subject for p in md.prepared})
+                                           if s not in test_subj]
+    split = make_split(md.prepared, train_subj, test_subj or None, SplitConfig(seed=args.split_seed))
+    return md.prepared, md.config, split, {"datasets": md.record()}
+
+
 def _write_json(obj, path, **kw) -> None:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_text(json.dumps(obj, indent=1, **kw))
@@ -41,10 +61,10 @@ def _write_json(obj, path, **kw) -> None:
 def cmd_train(args) -> int:
     from exotraj.models.fit import fit_predictor
 
-    P, prep = _load(args)
+    P, prep, split, data_extra = _train_data(args)
     out = Path(args.out)
-    model, s = fit_predictor(args.model, P, _split(args, P), prep, O.fit_recipe(args), out,
-                             overrides=O.overrides(args.set), resume=args.resume)
+    model, s = fit_predictor(args.model, P, split, prep, O.fit_recipe(args), out,
+                             overrides=O.overrides(args.set), resume=args.resume, extra=data_extra or None)
     print(f"{args.model}: {s['steps']} steps ({s['stopped']}), {s['train_minutes']:.2f} min, "
           f"{s['windows_per_s']:.0f} windows/s, best val MSE {s['best_val']:.4f} at step {s['best_step']}, "
           f"{s['n_parameters']} parameters -> {out / 'model.pt'}")
@@ -172,6 +192,9 @@ def register(sub) -> None:
     O.add_budget_args(p)
     p.add_argument("--out", required=True, help="run folder (model.pt, train_log.json)")
     p.add_argument("--resume", action="store_true", help="continue the run saved in --out")
+    from exotraj.commands.config_file import add_config_arg
+
+    add_config_arg(p)
     g = p.add_argument_group("fine-tuning")
     g.add_argument("--init-from", default=None, metavar="RUN_DIR",
                    help="start from this run's weights (same architecture; another feature list transfers the trunk)")
@@ -179,6 +202,11 @@ def register(sub) -> None:
     g.add_argument("--refit-normalization", action="store_true",
                    help="with --init-from: normalisation (and the anchored head's linear part) from the new data "
                         "(default: the parent's)")
+    g.add_argument("--refit-head-toward-parent", action="store_true",
+                   help="with --init-from: refit the anchored head's linear part on the new data, ridge toward "
+                        "the parent's (strength chosen on validation)")
+    g.add_argument("--l2sp", type=float, default=0.0, metavar="W",
+                   help="with --init-from: L2-SP penalty W * ||theta - theta_parent||^2 (default 0: off)")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="metrics and latency of a trained predictor")

@@ -56,8 +56,10 @@ def overrides(items: list[str] | None) -> dict:
 
 
 def add_data_args(p: argparse.ArgumentParser, train: bool = False, test: bool = False, subjects: bool = False):
-    p.add_argument("--dataset", default="hipexo-kang", help="dataset reader name (default hipexo-kang)")
-    p.add_argument("--root", default=None, help="dataset folder")
+    several = " (train: a comma list trains on several datasets at once)" if train else ""
+    p.add_argument("--dataset", default="hipexo-kang", help=f"dataset reader name (default hipexo-kang){several}")
+    p.add_argument("--root", default=None, help="dataset folder" + (" (several datasets: one per dataset, "
+                                                                     "comma-separated)" if train else ""))
     p.add_argument("--features", default=DEFAULT_FEATURES, help=f"feature preset (default {DEFAULT_FEATURES})")
     if train:
         p.add_argument("--train-subjects", default=None, help="comma-separated training subjects")
@@ -98,6 +100,8 @@ def add_budget_args(p: argparse.ArgumentParser):
                    help="model config override, e.g. --set t_in=encoder --set patch=5 (repeatable)")
     g.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: number of cores)")
     g.add_argument("--no-progress", action="store_true")
+    g.add_argument("--no-tensorboard", action="store_true",
+                   help="no TensorBoard curves (default: event files in <out>/tb)")
 
 
 #: budget flags (argparse attribute) -> TrainConfig field
@@ -118,6 +122,8 @@ def train_config(args, **base):
         if v is not None:
             d[k] = v
     d["seed"] = args.seed
+    if getattr(args, "no_tensorboard", False):
+        d["tensorboard"] = False
     return TrainConfig(**d)
 
 
@@ -129,4 +135,6 @@ def fit_recipe(args):
                      dataset=getattr(args, "dataset", None), split_seed=getattr(args, "split_seed", 0),
                      progress=not getattr(args, "no_progress", False), init_from=getattr(args, "init_from", None),
                      freeze_encoder=getattr(args, "freeze_encoder", False),
-                     refit_normalization=getattr(args, "refit_normalization", False))
+                     refit_normalization=getattr(args, "refit_normalization", False),
+                     refit_toward_parent=getattr(args, "refit_head_toward_parent", False),
+                     l2sp=getattr(args, "l2sp", 0.0) or 0.0)

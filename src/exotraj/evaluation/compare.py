@@ -231,6 +231,9 @@ def train_argv(cfg: CompareConfig, split, test: list[str], name: str, seed: int,
         v = getattr(cfg.train, f.name)
         if f.name in _NOT_FORWARDED or v == getattr(default, f.name):
             continue
+        if f.name == "tensorboard":  # a switch: only its off form is a flag
+            a.append("--no-tensorboard")
+            continue
         if f.name not in flags or v is None:
             raise ConfigError(f"compare --jobs: train.{f.name}={v!r} cannot be passed to `exotraj train` (no "
                               f"such option); use jobs=1")

@@ -169,3 +169,131 @@ def build_finetune(parent_run_dir: str | Path, feature_names, normalizer: Normal
     model = build_predictor(name, preset or "cpu", timing, tuple(feature_names), normalizer, **conf)
     model.nfe = saved_nfe(read_payload(parent_run_dir))
     return model, init_from(model, parent_run_dir, **options)
+
+
+# -- fine-tuning with little data ------------------------------------------------------------------
+#: the ridge strengths (relative to the number of windows) tried by :func:`refit_head_toward_parent`;
+#: ``inf`` is the parent's linear part itself
+TOWARD_LAMBDAS = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0, float("inf"))
+
+
+def refit_head_toward_parent(model: Predictor, train_ws, val_ws, lambdas=TOWARD_LAMBDAS, max_windows: int = 50_000,
+                             log=None) -> dict:
+    """Refit the anchored head's linear part ``W z + b`` on the adaptation windows, regularised
+    toward the parent's ``W0`` (ridge toward a prior, closed form):
+
+        min_W ||D - Z W||^2 + lambda n ||W - W0||^2   =>   W = (Z'Z + lambda n I)^-1 (Z'D + lambda n W0)
+
+    on centred data (the intercept is not shrunk: ``b = mean(D) - mean(Z) W``), ``n`` the number
+    of windows. ``lambda`` is chosen by the whole model's validation loss on ``val_ws`` (the
+    network's output added), with ``inf`` -- the parent's part unchanged -- among the candidates,
+    so the refit never does worse than the parent on validation. The per-step scale ``s`` stays
+    the parent's, so the network's output keeps its meaning. Returns a summary."""
+    import torch
+
+    from exotraj.models.head import _fit_rows, _stats
+    from exotraj.models.train import val_rows, validation_loss
+
+    head = model.anchor_head
+    if head is None:
+        raise ExotrajError(f"{model.name}: no anchored head (head=absolute): nothing to refit toward the parent")
+    if val_ws is None or not len(val_ws):
+        raise ExotrajError("refitting the linear part toward the parent needs validation windows (to choose "
+                           "its strength); the validation block is empty")
+    rows = _fit_rows(len(train_ws), max_windows)
+    D_in, D_out = head.n_inputs, head.W.shape[1]
+    zz, zd, zs, ds, n = np.zeros((D_in, D_in)), np.zeros((D_in, D_out)), np.zeros(D_in), np.zeros(D_out), 0
+    for z, d in _stats(head, model, train_ws, rows):
+        zz += z.T @ z
+        zd += z.T @ d
+        zs += z.sum(0)
+        ds += d.sum(0)
+        n += len(z)
+    zm, dm = zs / n, ds / n
+    czz, czd = zz / n - np.outer(zm, zm), zd / n - np.outer(zm, dm)
+    W0, b0 = head.W.detach().double().cpu().numpy(), head.b.detach().double().cpu().numpy()
+    vrows = val_rows(val_ws, 2048)
+    dev = torch.device("cpu")
+    scores, best, best_wb = {}, None, (W0, b0)
+    eye = np.eye(D_in)
+    for lam in lambdas:
+        if np.isinf(lam):
+            W, b = W0, b0
+        else:
+            W = np.linalg.solve(czz + lam * eye, czd + lam * W0)
+            b = dm - zm @ W
+        head.W.copy_(torch.from_numpy(W).float())
+        head.b.copy_(torch.from_numpy(b).float())
+        scores[lam] = validation_loss(model, val_ws, vrows, dev)
+        if best is None or scores[lam] < scores[best]:
+            best, best_wb = lam, (W, b)
+    head.W.copy_(torch.from_numpy(best_wb[0]).float())
+    head.b.copy_(torch.from_numpy(best_wb[1]).float())
+    out = {"lambda": best, "val_scores": {str(k): v for k, v in scores.items()}, "fit_windows": int(n),
+           "toward": "parent"}
+    if log:
+        log(f"linear part refitted toward the parent: lambda {best:g} (validation {scores[best]:.4f}, parent's "
+            f"{scores.get(float('inf'), float('nan')):.4f}), {n} windows")
+    return out
+
+
+def add_l2sp(model: Predictor, weight: float) -> None:
+    """L2-SP (Li et al. 2018, "Explicit inductive bias for transfer learning"): the training loss
+    gets ``weight * sum ||theta - theta0||^2`` over the trainable parameters, ``theta0`` the
+    starting (parent's) weights, so a short fine-tuning on little data stays near the parent
+    instead of near zero (the optimiser's weight decay). Wraps this instance's ``loss``."""
+    import torch
+
+    if not weight > 0:
+        return
+    start = {n: p.detach().clone() for n, p in model.named_parameters() if p.requires_grad}
+    inner = model.loss
+
+    def loss(obs_norm, y_norm, generator=None):
+        total, logs = inner(obs_norm, y_norm, generator)
+        pen = sum((p - start[n].to(p.device)).pow(2).sum() for n, p in model.named_parameters() if n in start)
+        pen = weight * pen if isinstance(pen, torch.Tensor) else torch.zeros((), device=total.device)
+        return total + pen, dict(logs or {}, l2sp=float(pen.detach()))
+
+    model.loss = loss
+
+
+#: the fine-tuning budget when none is given (:func:`finetune_budget`), chosen on tmech-hipexo with
+#: the adaptation people only (hips-only fast FM from hipexo-kang; adapt on a person's first
+#: minute, score on their last 40 %, combined ADE@40; zero-shot Quinn 1.0063, Zhimin 1.7072):
+#: lr 3e-4 / 100 steps 0.9252 / 1.7955, 1e-4 0.9560 / 1.7476, 1e-3 0.9341 / 1.8788; lr 3e-4 with
+#: 250 steps 0.9145 / 1.8067, 400 steps 0.9100 (Quinn). More steps help the person whose later
+#: data is like the first minute (Quinn); nothing beats zero-shot where it is another session
+#: (Zhimin). Past about 550 steps the time cap ends the run on this 2-core machine.
+FT_STEPS_PER_MINUTE = 400
+FT_MIN_STEPS, FT_MAX_STEPS = 60, 600
+FT_MAX_MINUTES = 2.5
+FT_LR = 3e-4
+
+
+def finetune_budget(cfg, minutes: float, given=frozenset(), lr: float | None = FT_LR):
+    """A :class:`~exotraj.models.train.TrainConfig` for fine-tuning on ``minutes`` of data: steps
+    proportional to the data (``FT_STEPS_PER_MINUTE`` per minute, within ``FT_MIN_STEPS`` ..
+    ``FT_MAX_STEPS``), at most ``FT_MAX_MINUTES`` minutes, a warm-up of a tenth of the steps, a
+    validation every eighth of them, no early stop, learning rate ``lr`` (None: ``cfg``'s). Fields
+    named in ``given`` (set by the user) keep ``cfg``'s value."""
+    from dataclasses import replace
+
+    steps = int(np.clip(round(FT_STEPS_PER_MINUTE * float(minutes)), FT_MIN_STEPS, FT_MAX_STEPS))
+    steps = cfg.max_steps if "max_steps" in given else steps
+    d = {"max_steps": steps, "max_minutes": FT_MAX_MINUTES, "warmup_steps": max(1, steps // 10),
+         "val_every": max(5, steps // 8), "patience": 10_000}
+    if lr is not None:
+        d["lr"] = lr
+    return replace(cfg, **{k: v for k, v in d.items() if k not in given})
+
+
+def given_fields(cfg) -> set[str]:
+    """The fields of a :class:`~exotraj.models.train.TrainConfig` that differ from the defaults
+    (taken as set by the user where the command line does not say)."""
+    from dataclasses import fields
+
+    from exotraj.models.train import TrainConfig
+
+    ref = TrainConfig()
+    return {f.name for f in fields(cfg) if getattr(cfg, f.name) != getattr(ref, f.name)}

@@ -27,7 +27,10 @@ class FitRecipe:
     optimiser (its ``seed`` seeds the run); ``obs_steps``: T_o (None: :class:`Timing`'s, or the
     parent's when fine-tuning); ``dataset`` and ``split_seed``: recorded with the model;
     ``init_from``: a parent run to fine-tune (:mod:`exotraj.models.finetune`) with
-    ``freeze_encoder`` / ``refit_normalization``."""
+    ``freeze_encoder`` / ``refit_normalization``, ``refit_toward_parent`` (the anchored head's
+    linear part refitted by ridge toward the parent's) and ``l2sp`` (the L2-SP weight); with
+    ``finetune_budget`` the budget fields left at their defaults are
+    :func:`~exotraj.models.finetune.finetune_budget`'s for the training minutes."""
 
     preset: str = "cpu"
     train: TrainConfig = field(default_factory=TrainConfig)
@@ -38,6 +41,9 @@ class FitRecipe:
     init_from: str | Path | None = None
     freeze_encoder: bool = False
     refit_normalization: bool = False
+    refit_toward_parent: bool = False
+    l2sp: float = 0.0
+    finetune_budget: bool = True
 
     def timing(self) -> Timing:
         return Timing() if self.obs_steps is None else Timing(obs_steps=self.obs_steps)
@@ -45,10 +51,11 @@ class FitRecipe:
 
 def fit_predictor(name: str, P, split, prep_cfg, recipe: FitRecipe, out_dir: str | Path | None = None,
                   timing: Timing | None = None, overrides: dict | None = None, resume: bool = False,
-                  extra: dict | None = None, log=None):
+                  extra: dict | None = None, log=None, on_validation=None):
     """Train predictor ``name`` on ``split`` of the prepared trials ``P`` (prepared with
     ``prep_cfg``); returns ``(model, summary)``. ``out_dir``: the run folder (None: not saved);
-    ``overrides``: model config options; ``extra``: more entries for the checkpoint's record."""
+    ``overrides``: model config options; ``extra``: more entries for the checkpoint's record;
+    ``on_validation``: the training loop's validation hook (:func:`~exotraj.models.train.train_predictor`)."""
     from exotraj.data.splits import split_record, test_subjects_of
     from exotraj.data.windows import WindowSet
     from exotraj.models.registry import build_predictor
@@ -71,16 +78,25 @@ def fit_predictor(name: str, P, split, prep_cfg, recipe: FitRecipe, out_dir: str
     model = build_predictor(name, recipe.preset, timing, prep_cfg.feature_names, fit_normalizer(train_ws),
                             **(overrides or {}))
     if init:
-        from exotraj.models.finetune import init_from
+        from exotraj.models.finetune import (add_l2sp, finetune_budget, given_fields, init_from,
+                                             refit_head_toward_parent)
 
-        extra = dict(extra or {}, parent=init_from(model, init, freeze_encoder=recipe.freeze_encoder,
-                                                   refit_normalization=recipe.refit_normalization))
+        parent = init_from(model, init, freeze_encoder=recipe.freeze_encoder,
+                           refit_normalization=recipe.refit_normalization)
+        extra = dict(extra or {}, parent=parent)
+        if recipe.refit_toward_parent and parent["linear_head"] == "parent":
+            extra["linear_refit"] = refit_head_toward_parent(model, train_ws, val_ws, log=log)
+        add_l2sp(model, recipe.l2sp)
+        if recipe.finetune_budget and not resume:
+            minutes = sum(s.stop - s.start for s in split.train) / timing.rate_hz / 60
+            tcfg = finetune_budget(tcfg, minutes, given_fields(tcfg))
     ex = {"preprocess": prep_cfg.to_dict(), "dataset": recipe.dataset,
           "train_subjects": list(split.train_subjects), "split_seed": recipe.split_seed,
           "test_subjects": test_subjects_of(P, split), "split_segments": split_record(P, split)}
     ex.update(extra or {})
     summary = train_predictor(model, train_ws, val_ws, tcfg, out_dir, extra=ex, resume=resume,
-                              progress=recipe.progress, log=log, start_eval=bool(init))
+                              progress=recipe.progress, log=log, start_eval=bool(init),
+                              on_validation=on_validation)
     if model.is_flow and len(val_ws):
         from exotraj.models.evaluate import calibrate_spread
         from exotraj.models.registry import update_saved

@@ -1,5 +1,11 @@
 """Training runner: random-window batches, AdamW, warm-up + cosine schedule, early stopping on a
-validation block, progress bar, resumable checkpoints; single process or DDP (``torchrun``).
+validation block, progress bar, resumable checkpoints, TensorBoard curves; single process or DDP
+(``torchrun``).
+
+TensorBoard (``<out>/tb/``, :class:`torch.utils.tensorboard.SummaryWriter`): every ``log_every``
+steps ``train/loss`` (mean over the interval), ``train/lr``, ``train/grad_norm`` (mean total norm
+before clipping) and ``train/clipped_fraction`` (share of the interval's steps whose norm
+exceeded ``grad_clip``); at every validation check ``val/loss``.
 
 Distributed: when ``WORLD_SIZE > 1`` is set (``torchrun``) or a process group is already
 initialised, the loss module is wrapped in DistributedDataParallel and each rank draws its
@@ -39,7 +45,8 @@ class TrainConfig:
     0.999 (validation and the saved model use the averaged weights), gradient clipping at
     norm 1, a 20-minute cap; amplitude augmentation 0.2 and time warp 0.25 (inputs and labels
     alike; chosen on a validation subject, fast FM combined ADE@40 0.9130 against 0.9656 without
-    augmentation); angle-offset augmentation is off."""
+    augmentation); angle-offset augmentation is off. ``tensorboard``: write the training
+    curves as TensorBoard event files in ``<out>/tb/``."""
 
     max_steps: int = positive_int(3000)
     max_minutes: float | None = positive(20.0, allow_none=True)
@@ -59,6 +66,7 @@ class TrainConfig:
     ema: float = in_range(0.999, 0, 1, label="ema (weight EMA decay)")
     num_threads: int | None = None
     log_every: int = positive_int(10)
+    tensorboard: bool = True
 
     def __post_init__(self):
         validate_fields(self, "train")
@@ -237,13 +245,31 @@ def _closed_form_done(model, val_ws, cfg, out_dir, extra, head_info, log) -> dic
     return summary
 
 
+def _tb_writer(out: Path | None, cfg: TrainConfig, rank: int, step: int, log):
+    """The SummaryWriter of ``<out>/tb`` (None: no run folder, not rank 0, switched off, or the
+    ``tensorboard`` package missing). ``purge_step`` drops events past a resumed step."""
+    if out is None or rank != 0 or not cfg.tensorboard:
+        return None
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError as e:  # optional at run time: the run goes on without curves
+        log(f"tensorboard: not available ({e}); no training curves written")
+        return None
+    return SummaryWriter(log_dir=str(out / "tb"), purge_step=step if step > 0 else None)
+
+
 def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | None, cfg: TrainConfig,
                     out_dir: str | Path | None = None, extra: dict | None = None, resume: bool = False,
-                    progress: bool = True, log=None, start_eval: bool = False) -> dict:
+                    progress: bool = True, log=None, start_eval: bool = False, on_validation=None) -> dict:
     """Train ``model`` in place; returns a summary. Writes ``out_dir/model.pt`` (best weights by
-    validation, plus the last training state for resume) and ``out_dir/train_log.json``.
+    validation, plus the last training state for resume), ``out_dir/train_log.json`` and the
+    TensorBoard curves in ``out_dir/tb``.
     ``start_eval``: score the starting weights first (step 0) and keep them as the best state until
-    training beats them (fine-tuning: the first evaluation is the parent's)."""
+    training beats them (fine-tuning: the first evaluation is the parent's).
+    ``on_validation(model, step, val_loss) -> bool``: called after every validation check with the
+    evaluated (EMA) weights in ``model``; True stops the run (``stopped = "pruned"``), which is how a
+    hyperparameter search prunes a trial on its validation curve (under DDP every rank calls it and
+    must return the same)."""
     if len(train_ws) == 0:
         raise ExotrajError("no training windows: the training segments are shorter than T_o + T_p")
     torch.set_num_threads(cfg.num_threads or os.cpu_count() or 1)
@@ -350,69 +376,96 @@ def train_predictor(model: Predictor, train_ws: WindowSet, val_ws: WindowSet | N
     grad_norms: list[float] = []  # measured, so the clipping threshold is not assumed
     t_start = time.perf_counter() - elapsed
     run_loss, run_n, n_windows, t_loop = 0.0, 0, 0, time.perf_counter()
-    while step < cfg.max_steps:
-        rows = shard[rng.integers(0, len(shard), size=cfg.batch_size)]
-        obs, tgt = train_ws.gather(rows)
-        augment_offsets(obs, tgt, pairs, cfg.offset_aug_rad, rng)
-        augment_amplitude(obs, tgt, hip_cols, cfg.amplitude_aug, rng)
-        augment_time_warp(obs, tgt, model.feature_names, cfg.time_warp_aug, rng)
-        o = model.normalize_obs(torch.from_numpy(obs).to(device))
-        y = model.normalize_target(torch.from_numpy(tgt).to(device))
-        loss, logs = lossmod(o, y, gen)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        if cfg.grad_clip > 0:
-            gnorm = float(nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
-            grad_norms.append(gnorm)
-        opt.step()
-        sched.step()
-        step += 1
-        if ema is not None:
-            d = min(cfg.ema, (1 + step) / (10 + step))
-            with torch.no_grad():
-                torch._foreach_lerp_(ema, [p.detach() for p in params], 1 - d)
-        n_windows += cfg.batch_size
-        lv = float(loss.detach())
-        if not math.isfinite(lv):
-            raise ExotrajError(f"{model.name}: training loss is {lv} at step {step} (try a lower --lr)")
-        run_loss += lv
-        run_n += 1
-        elapsed = time.perf_counter() - t_start
-        if cfg.max_minutes is not None:
-            clock["frac"] = min(1.0, elapsed / (cfg.max_minutes * 60))
-        if bar is not None:
-            bar.update(1)
+    tb = _tb_writer(out, cfg, rank, step, log)
+    tb_loss: list[float] = []  # the current TensorBoard logging interval
+    tb_norms: list[float] = []
+    try:
+        while step < cfg.max_steps:
+            rows = shard[rng.integers(0, len(shard), size=cfg.batch_size)]
+            obs, tgt = train_ws.gather(rows)
+            augment_offsets(obs, tgt, pairs, cfg.offset_aug_rad, rng)
+            augment_amplitude(obs, tgt, hip_cols, cfg.amplitude_aug, rng)
+            augment_time_warp(obs, tgt, model.feature_names, cfg.time_warp_aug, rng)
+            o = model.normalize_obs(torch.from_numpy(obs).to(device))
+            y = model.normalize_target(torch.from_numpy(tgt).to(device))
+            loss, logs = lossmod(o, y, gen)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if cfg.grad_clip > 0:
+                gnorm = float(nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip))
+                grad_norms.append(gnorm)
+                tb_norms.append(gnorm)
+            elif tb is not None:  # no clipping: the norm only, for the curve
+                tb_norms.append(float(nn.utils.clip_grad_norm_(model.parameters(), float("inf"))))
+            opt.step()
+            sched.step()
+            step += 1
+            if ema is not None:
+                d = min(cfg.ema, (1 + step) / (10 + step))
+                with torch.no_grad():
+                    torch._foreach_lerp_(ema, [p.detach() for p in params], 1 - d)
+            n_windows += cfg.batch_size
+            lv = float(loss.detach())
+            if not math.isfinite(lv):
+                raise ExotrajError(f"{model.name}: training loss is {lv} at step {step} (try a lower --lr)")
+            run_loss += lv
+            run_n += 1
+            tb_loss.append(lv)
+            if tb is not None and step % cfg.log_every == 0:
+                tb.add_scalar("train/loss", float(np.mean(tb_loss)), step)
+                tb.add_scalar("train/lr", sched.get_last_lr()[0], step)
+                if tb_norms:
+                    tb.add_scalar("train/grad_norm", float(np.mean(tb_norms)), step)
+                    clipped = np.asarray(tb_norms) > cfg.grad_clip if cfg.grad_clip > 0 else np.zeros(1)
+                    tb.add_scalar("train/clipped_fraction", float(np.mean(clipped)), step)
             if step % cfg.log_every == 0:
-                bar.set_postfix(loss=f"{run_loss / run_n:.4f}", best_val=f"{best_val:.4f}", lr=f"{sched.get_last_lr()[0]:.1e}")
-        over_time = cfg.max_minutes is not None and elapsed >= cfg.max_minutes * 60
-        if distributed and cfg.max_minutes is not None:
-            # every rank must take the same decision, or the next all-reduce hangs
-            import torch.distributed as dist
+                tb_loss, tb_norms = [], []
+            elapsed = time.perf_counter() - t_start
+            if cfg.max_minutes is not None:
+                clock["frac"] = min(1.0, elapsed / (cfg.max_minutes * 60))
+            if bar is not None:
+                bar.update(1)
+                if step % cfg.log_every == 0:
+                    bar.set_postfix(loss=f"{run_loss / run_n:.4f}", best_val=f"{best_val:.4f}",
+                                    lr=f"{sched.get_last_lr()[0]:.1e}")
+            over_time = cfg.max_minutes is not None and elapsed >= cfg.max_minutes * 60
+            if distributed and cfg.max_minutes is not None:
+                # every rank must take the same decision, or the next all-reduce hangs
+                import torch.distributed as dist
 
-            flag = torch.tensor([1.0 if over_time else 0.0], device=device)
-            dist.all_reduce(flag, op=dist.ReduceOp.MAX)
-            over_time = bool(flag.item() > 0)
-        if step % cfg.val_every == 0 or step == cfg.max_steps or over_time:
-            swap_ema()
-            v = validation_loss(model, val_ws, vrows, device) if len(vrows) else run_loss / max(run_n, 1)
-            history.append({"step": step, "train_loss": run_loss / max(run_n, 1), "val_loss": v,
-                            "lr": sched.get_last_lr()[0], "elapsed_s": round(elapsed, 2)})
-            run_loss, run_n = 0.0, 0
-            if v < best_val:
-                best_val, best_step, bad = v, step, 0
-                best_state = {k: t.detach().clone() for k, t in model.state_dict().items()}
-            else:
-                bad += 1
-            swap_ema()
-            checkpoint(done=False)
-            if bad >= cfg.patience:
-                stopped = "early_stop"
+                flag = torch.tensor([1.0 if over_time else 0.0], device=device)
+                dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+                over_time = bool(flag.item() > 0)
+            if step % cfg.val_every == 0 or step == cfg.max_steps or over_time:
+                swap_ema()
+                v = validation_loss(model, val_ws, vrows, device) if len(vrows) else run_loss / max(run_n, 1)
+                history.append({"step": step, "train_loss": run_loss / max(run_n, 1), "val_loss": v,
+                                "lr": sched.get_last_lr()[0], "elapsed_s": round(elapsed, 2)})
+                run_loss, run_n = 0.0, 0
+                if tb is not None:
+                    tb.add_scalar("val/loss", v, step)
+                if v < best_val:
+                    best_val, best_step, bad = v, step, 0
+                    best_state = {k: t.detach().clone() for k, t in model.state_dict().items()}
+                else:
+                    bad += 1
+                prune = bool(on_validation(model, step, v)) if on_validation is not None else False
+                swap_ema()
+                checkpoint(done=False)
+                if prune:
+                    stopped = "pruned"
+                    break
+                if bad >= cfg.patience:
+                    stopped = "early_stop"
+                    break
+            if over_time:
+                stopped = "max_minutes"
                 break
-        if over_time:
-            stopped = "max_minutes"
-            break
-    if bar is not None:
-        bar.close()
+    finally:
+        if tb is not None:
+            tb.close()
+        if bar is not None:
+            bar.close()
     if best_state is not None:
         checkpoint(done=True)
         model.load_state_dict(best_state)

@@ -2,7 +2,8 @@
 
 Per file: read it and pick its layout (:mod:`.layouts`), convert each mapped column to its
 canonical channel (:mod:`.mapping`, :mod:`.units`), check the time stamps, split at gaps and
-resample (:mod:`.resample`), label subject/trial/condition/activity, and drop segments
+resample (:mod:`.resample`), label subject/trial/condition/activity, read when it was recorded
+from the file name's ``date``/``clock`` groups (:mod:`.recorded`), and drop segments
 shorter than one model window (T_o + T_p samples of :class:`~exotraj.timing.Timing`); a file
 whose time stamps span less than the map's ``min_duration_s`` is too short as a whole.
 
@@ -28,6 +29,7 @@ from exotraj.data.channels import ACTIVITIES, ACTIVITY_CODE
 from exotraj.data.importer.layouts import (Table, find_files, label_column, numeric_column, path_fields,
                                            read_table, rel_path)
 from exotraj.data.importer.mapping import FieldRule, ImportMap
+from exotraj.data.importer.recorded import recorded_from_fields
 from exotraj.data.importer.resample import Segment, TimeStats, check_time, describe, resample, time_stats
 from exotraj.data.readers.checks import fill_short_nan_gaps
 from exotraj.data.trial import Trial
@@ -62,10 +64,11 @@ class FileReport:
     segments: list[dict] = field(default_factory=list)
     trials: list[str] = field(default_factory=list)
     minutes: float = 0.0
+    recorded: dict | None = None  # the sidecar's "recorded" object of every trial of the file
 
     def to_dict(self) -> dict:
         d = {k: getattr(self, k) for k in ("file", "status", "reason", "skip", "layout", "rows", "rows_dropped",
-                                            "done", "segments", "trials", "minutes")}
+                                            "done", "segments", "trials", "minutes", "recorded")}
         d["time"] = self.stats.to_dict() if self.stats else None
         return d
 
@@ -172,6 +175,7 @@ def import_file(path: Path, root: Path, imap: ImportMap, timing: Timing | None =
     subject = _field(imap.meta.subject, "subject", fields, table, where)
     trial_name = _field(imap.meta.trial, "trial", fields, table, where)
     condition = _field(imap.meta.condition, "condition", fields, table, where)
+    recorded, no_start = recorded_from_fields(fields)
 
     if lay.time.rate_hz is not None and lay.time.rate_hz == rs.target_rate_hz:
         # Uniform rows already at the target rate: kept exactly as recorded.
@@ -182,6 +186,10 @@ def import_file(path: Path, root: Path, imap: ImportMap, timing: Timing | None =
         report.done = describe(stats.mean_rate_hz, rs.target_rate_hz, rs.interpolant)
     if stats.gaps:
         report.done += f"; split at {len(stats.gaps)} gap(s) > {rs.max_gap_s:g} s"
+    report.recorded = recorded
+    if no_start:
+        # Said here because the recording order of this subject falls back without it.
+        report.done += f"; recording start unknown ({no_start})"
 
     trials: list[Trial] = []
     for k, seg in enumerate(segments, start=1):

@@ -25,6 +25,11 @@ Format (``docs/import.md`` has a worked example)::
     [meta.values.activity]       # optional: formatted value -> final value, per field
     walk = "level"
 
+The pattern's optional groups ``date`` (``YYYYMMDD``) and ``clock`` (``HHMMSS``, ``HHMM``, or
+without the hour's leading zero ``HMMSS``, ``HMM``) say when the file was recorded: the importer
+writes them into each trial's sidecar as ``recorded`` (:mod:`exotraj.data.importer.recorded`).
+Like every group they may also be used in the templates.
+
     [[layouts]]                  # one per file layout; the first that fits a file is used
     name = "logger v2"
     header = true                # the first row names the columns (false: give `columns`)

@@ -75,7 +75,8 @@ def _clear(out: Path) -> None:
 
 def write_import(trials: list[Trial], reports: list[FileReport], imap: ImportMap, source: Path, out: Path,
                  fmt: str = "parquet", overwrite: bool = False) -> list[Path]:
-    """Write the trials in the open format under ``out`` plus ``out/import_report.json``."""
+    """Write the trials in the open format under ``out`` plus ``out/import_report.json``; each
+    trial's sidecar gets its file's ``recorded`` object (:attr:`FileReport.recorded`)."""
     out = Path(out)
     if out.exists() and any(out.iterdir()):
         if not overwrite:
@@ -85,7 +86,8 @@ def write_import(trials: list[Trial], reports: list[FileReport], imap: ImportMap
         if any(out.iterdir()):
             raise DataError(f"{out}: holds files that are not an earlier import's; not overwriting")
     out.mkdir(parents=True, exist_ok=True)
-    paths = write_dataset(trials, out, fmt)
+    recorded = {key: r.recorded for r in reports if r.recorded is not None for key in r.trials}
+    paths = write_dataset(trials, out, fmt, recorded)
     (out / REPORT_NAME).write_text(json.dumps({
         "map": imap.path, "map_name": imap.name, "source": str(source),
         "target_rate_hz": imap.resample.target_rate_hz, "max_gap_s": imap.resample.max_gap_s,

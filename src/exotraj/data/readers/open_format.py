@@ -19,6 +19,12 @@ Full specification: ``docs/formats.md``. In short, a dataset folder holds one fi
 * Sidecar ``{"format": "exotraj-trial", "version": 1, "subject", "trial", "sample_rate_hz",
   "condition", "units": {column: unit}, "source"}``. ``subject``/``trial`` must match the folder
   and file stem; a unit listed for a column must equal the unit its suffix names.
+* Optional sidecar ``recorded``: when the trial was recorded, ``{"date", "clock", "start",
+  "source"}``. ``date`` and ``clock`` are the stamps as found (strings or null), ``start`` the
+  local wall-clock time they give as ISO 8601 without an offset (``2024-10-10T10:21:54``) or
+  null when they give none, ``source`` where the stamps came from (``"file name"`` for
+  ``exotraj data import``). :func:`read_recorded` returns it; the recording order of
+  ``exotraj transfer`` uses ``start``.
 
 Missing sidecar (decision): the trial is still read when the file has a ``time_s`` column; the
 rate is then ``1 / median(diff(time_s))`` (rounded to 1e-6 Hz), subject = folder, trial = stem,
@@ -36,6 +42,7 @@ subject, name, rate, condition, units, activity codes and float64 channels, bit 
 
 from __future__ import annotations
 
+import datetime
 import json
 import math
 import re
@@ -57,7 +64,9 @@ FORMATS = ("parquet", "csv")
 TIME_COLUMN = "time_s"
 ACTIVITY_COLUMN = "activity"
 RATE_TOLERANCE = 0.02  # time_s mean rate vs sidecar rate
-SIDECAR_KEYS = ("format", "version", "subject", "trial", "sample_rate_hz", "condition", "units", "source")
+SIDECAR_KEYS = ("format", "version", "subject", "trial", "sample_rate_hz", "condition", "units", "source",
+                "recorded")
+RECORDED_KEYS = ("date", "clock", "start", "source")
 SIDE_ALIASES = {"ipsi": "l", "contra": "r"}
 _ALIAS_RE = re.compile(r"(?<![^_])(ipsi|contra)(?![^_])")
 _NON_SI_SUFFIXES = ("_deg", "_deg_s", "_dps", "_g", "_mm", "_cm", "_ms", "_ms2", "_rpm", "_kNm", "_Nmm")
@@ -73,13 +82,48 @@ def _has_unit_suffix(name: str) -> bool:
     return any(name.endswith(s) for s in _UNIT_SUFFIX)
 
 
+def check_recorded(recorded: object, where: str) -> dict:
+    """``recorded`` validated (see the module docstring); errors name ``where`` and the key."""
+    if not isinstance(recorded, dict):
+        raise DataError(f"{where}: 'recorded' must be an object {{{', '.join(map(repr, RECORDED_KEYS))}}}, "
+                        f"got {type(recorded).__name__} {recorded!r}")
+    missing = [k for k in RECORDED_KEYS if k not in recorded]
+    unknown = [k for k in recorded if k not in RECORDED_KEYS]
+    if missing or unknown:
+        raise DataError(f"{where}: 'recorded' has " + "; ".join(
+            ([f"missing key(s) {missing}"] if missing else []) + ([f"unknown key(s) {unknown}"] if unknown else []))
+            + f"; it has {list(RECORDED_KEYS)}")
+    for k in ("date", "clock", "start"):
+        v = recorded[k]
+        if v is not None and not isinstance(v, str):
+            raise DataError(f"{where}: 'recorded.{k}' must be a string or null, got {type(v).__name__} {v!r}")
+    if not isinstance(recorded["source"], str) or not recorded["source"]:
+        raise DataError(f"{where}: 'recorded.source' must be a non-empty string, got {recorded['source']!r}")
+    start = recorded["start"]
+    if start is not None:
+        try:
+            t = datetime.datetime.fromisoformat(start)
+        except ValueError:
+            t = None
+        # Local wall-clock time: an offset would make some stamps comparable and others not.
+        if t is None or t.tzinfo is not None:
+            raise DataError(f"{where}: 'recorded.start' must be an ISO 8601 local time without an offset "
+                            f"(e.g. '2024-10-10T10:21:54') or null, got {start!r}")
+    return dict(recorded)
+
+
 # ---------------------------------------------------------------- writing
 
 
-def write_trial(trial: Trial, out_dir: str | Path, fmt: str = "parquet") -> Path:
-    """Write ``trial`` as ``out_dir/<subject>/<name>.<fmt>`` plus its JSON sidecar; return the data path."""
+def write_trial(trial: Trial, out_dir: str | Path, fmt: str = "parquet", recorded: dict | None = None) -> Path:
+    """Write ``trial`` as ``out_dir/<subject>/<name>.<fmt>`` plus its JSON sidecar; return the data path.
+
+    ``recorded`` (optional): the sidecar's ``recorded`` object, when the trial was recorded."""
     if fmt not in FORMATS:
         raise DataError(f"unknown trial format {fmt!r}; use one of {FORMATS}")
+    if recorded is not None:
+        # Checked before writing, so that no sidecar is written that the reader refuses.
+        recorded = check_recorded(recorded, f"{trial.key}")
     for what, value in (("subject", trial.subject), ("trial name", trial.name)):
         if not value or "/" in value or "\\" in value or value in (".", ".."):
             raise DataError(f"{trial.key}: {what} {value!r} cannot be used as a file or folder name")
@@ -110,19 +154,25 @@ def write_trial(trial: Trial, out_dir: str | Path, fmt: str = "parquet") -> Path
         "units": units,
         "source": trial.source,
     }
+    if recorded is not None:
+        sidecar["recorded"] = recorded
     path.with_suffix(".json").write_text(json.dumps(sidecar, indent=2) + "\n")
     return path
 
 
-def write_dataset(trials: Iterable[Trial], out_dir: str | Path, fmt: str = "parquet") -> list[Path]:
-    """Write every trial with :func:`write_trial`; two trials with one ``subject/name`` are an error."""
+def write_dataset(trials: Iterable[Trial], out_dir: str | Path, fmt: str = "parquet",
+                  recorded: dict[str, dict] | None = None) -> list[Path]:
+    """Write every trial with :func:`write_trial`; two trials with one ``subject/name`` are an error.
+
+    ``recorded``: trial key -> its sidecar's ``recorded`` object (trials not named get none)."""
     trials = list(trials)
     seen: set[str] = set()
     for t in trials:
         if t.key in seen:
             raise DataError(f"{out_dir}: two trials share the key {t.key!r}; trial names must be unique per subject")
         seen.add(t.key)
-    return [write_trial(t, out_dir, fmt) for t in trials]
+    recorded = recorded or {}
+    return [write_trial(t, out_dir, fmt, recorded.get(t.key)) for t in trials]
 
 
 # ---------------------------------------------------------------- reading
@@ -163,7 +213,15 @@ def read_sidecar(path: Path) -> dict | None:
         raise DataError(f"{side}: 'subject' is {meta['subject']!r} but the file lies in folder {path.parent.name!r}")
     if meta["trial"] != path.stem:
         raise DataError(f"{side}: 'trial' is {meta['trial']!r} but the data file is {path.name!r}")
+    if "recorded" in meta:
+        meta["recorded"] = check_recorded(meta["recorded"], str(side))
     return meta
+
+
+def read_recorded(path: str | Path) -> dict | None:
+    """The sidecar's ``recorded`` object of data file ``path`` (validated), or None without one."""
+    meta = read_sidecar(Path(path))
+    return None if meta is None else meta.get("recorded")
 
 
 def _load_table(path: Path) -> pd.DataFrame:
