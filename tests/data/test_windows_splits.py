@@ -117,3 +117,15 @@ def test_held_out_fraction_is_enforced_or_refused(prepared):
     # ... or the split is refused, naming the subject, when the blocks cannot fit
     with pytest.raises(ConfigError, match="could hold out only"):
         make_split(prepared, ["S01"], None, SplitConfig(seed=0, block_s=200.0))
+
+
+def test_a_subject_shorter_than_one_block_trains_when_asked(prepared):
+    """``short_subjects="train"``: a subject shorter than one held-out block gives all of itself to
+    training, warned; one long enough still holds out its share."""
+    with pytest.warns(RuntimeWarning, match="S01.*shorter than one"):
+        split = make_split(prepared, ["S01"], None, SplitConfig(seed=0, block_s=200.0, short_subjects="train"))
+    assert split.val == [] and split.test["indist"] == []
+    n = sum(len(p) for p in prepared if p.trial.subject == "S01")
+    assert sum(s.stop - s.start for s in split.train) == n
+    with pytest.raises(ConfigError, match="short_subjects"):
+        SplitConfig(short_subjects="skip")

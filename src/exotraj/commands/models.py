@@ -48,7 +48,9 @@ def _train_data(args):
     test_subj = md.resolve(test_sel)
     train_subj = md.resolve(train_sel) or [s for s in sorted({p.trial.subject for p in md.prepared})
                                            if s not in test_subj]
-    split = make_split(md.prepared, train_subj, test_subj or None, SplitConfig(seed=args.split_seed))
+    # several datasets hold fragments shorter than a held-out block: they train, with a warning
+    split = make_split(md.prepared, train_subj, test_subj or None,
+                       SplitConfig(seed=args.split_seed, short_subjects="train"))
     return md.prepared, md.config, split, {"datasets": md.record()}
 
 

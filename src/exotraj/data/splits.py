@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -25,15 +26,23 @@ class SplitConfig:
     """``guard_s``: samples left out on both sides of every held-out block, so that the
     zero-phase label filter (which reads both ways) never carries a held-out sample into a
     training label; 0.15 s covers the default 12 Hz, order-2 label filter, whose impulse response
-    falls below 1e-3 of its peak within 30 samples (150 ms at 200 Hz) each way."""
+    falls below 1e-3 of its peak within 30 samples (150 ms at 200 Hz) each way.
+
+    ``short_subjects``: what a training subject whose recording is shorter than one held-out
+    block (with its guards) gets: ``refuse`` (an error naming it) or ``train`` (all of it trains,
+    nothing of it is held out, with a warning): training on several datasets meets such
+    fragments (trq-estimation has a 3 s subject)."""
 
     indist_fraction: float = in_range(0.05, 0, 0.5)
     val_fraction: float = in_range(0.05, 0, 0.5)
     block_s: float = positive(6.0, unit=" s")
     seed: int = 0
     guard_s: float = nonnegative(0.15, unit=" s")
+    short_subjects: str = "refuse"
 
     def __post_init__(self) -> None:
+        if self.short_subjects not in ("refuse", "train"):
+            raise ConfigError(f"split.short_subjects must be refuse or train, got {self.short_subjects!r}")
         validate_fields(self, "split")
 
 
@@ -50,11 +59,16 @@ class Split:
 
 def _carve(prepared: list[PreparedTrial], trials: list[int], fraction: float, block: int,
            rng: np.random.Generator, taken: dict[int, list[tuple[int, int]]], guard: int, what: str,
-           subject: str) -> list[Segment]:
+           subject: str, short_ok: bool = False) -> list[Segment]:
     """Blocks of ``block`` samples totalling ``fraction`` of the samples of ``trials``, apart from
-    earlier blocks by at least ``guard`` samples. Refuses when the fraction cannot be held out."""
+    earlier blocks by at least ``guard`` samples. Refuses when the fraction cannot be held out,
+    unless ``short_ok`` and the whole subject is shorter than one block (then nothing, warned)."""
     total = sum(len(prepared[i]) for i in trials)
     if fraction <= 0:
+        return []
+    if short_ok and total < block + 2 * guard:
+        warnings.warn(f"subject {subject}: {total} samples, shorter than one {what} block ({block} samples and "
+                      f"guards): all of it trains, none is held out", RuntimeWarning, stacklevel=3)
         return []
     n_blocks = max(int(round(fraction * total / block)), 1)
     blocks: list[Segment] = []
@@ -125,12 +139,14 @@ def make_split(prepared: list[PreparedTrial], train_subjects: list[str], test_su
     guard = int(round(cfg.guard_s * fs))
     taken: dict[int, list[tuple[int, int]]] = {}
     indist, val = [], []
+    short_ok = cfg.short_subjects == "train"
     for subj in train_subjects:
         trials = [i for i, p in enumerate(prepared) if p.trial.subject == subj]
-        indist += _carve(prepared, trials, cfg.indist_fraction, block, rng, taken, guard, "InDist test", subj)
+        indist += _carve(prepared, trials, cfg.indist_fraction, block, rng, taken, guard, "InDist test", subj,
+                         short_ok)
     for subj in train_subjects:
         trials = [i for i, p in enumerate(prepared) if p.trial.subject == subj]
-        val += _carve(prepared, trials, cfg.val_fraction, block, rng, taken, guard, "validation", subj)
+        val += _carve(prepared, trials, cfg.val_fraction, block, rng, taken, guard, "validation", subj, short_ok)
     train_trials = [i for i, p in enumerate(prepared) if p.trial.subject in train_subjects]
     train = _complement(prepared, train_trials, taken, guard)
     test = {"indist": indist}
