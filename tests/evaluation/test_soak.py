@@ -24,9 +24,11 @@ def test_soak_60s_every_fault_kind_handled(tmp_path):
     out = tmp_path / "soak"
     # one cycle of the soak schedule (first at 60 s, one every 90 s) scaled by 0.06: a fault every
     # 5.4 s. The re-arm limit is per minute, so this minute may hold the five transient kinds'
-    # re-arms plus any the loaded test machine causes itself: it is raised with the density.
+    # re-arms plus any the loaded test machine causes itself: it is raised with the density. The
+    # operator re-arms 1 s after a latching fault (not 3 s): well before the next fault, 5.4 s on.
     p = subprocess.run([*exe, "soak", "--model", "fake:extrapolate", "--replay", str(REC), "--duration", "60",
-                        "--cycles", "1", "--scale", "0.06", "--out", str(out), "--json", str(out / "report.json"),
+                        "--cycles", "1", "--scale", "0.06", "--rearm-after", "1", "--out", str(out),
+                        "--json", str(out / "report.json"),
                         "--", "--max-rearms-per-minute", "30"], capture_output=True, text=True, timeout=240)
     assert (out / "report.json").exists(), p.stderr[-3000:]
     r = json.loads((out / "report.json").read_text())
@@ -39,8 +41,16 @@ def test_soak_60s_every_fault_kind_handled(tmp_path):
         d = f["detected"]
         assert f["faded_in_time"], f  # torque at zero within fade_s (100 ms) of the report
         assert d["class"] == f["expected_class"], f
-        # transient kinds clear by themselves, latching kinds by the operator's re-arm
-        assert d["cleared_by"] == ("auto" if d["class"] == "transient" else "operator"), f
+        # transient kinds clear by themselves, latching kinds by the operator's re-arm; a transient
+        # one may wait for the operator only if further reports (a loaded host's late replies)
+        # kept its cause from being absent for clear_s until a later latching fault's re-arm
+        if d["class"] == "latching":
+            assert d["cleared_by"] == "operator", f
+        elif d["cleared_by"] != "auto":
+            reports = r["other_faults_during_injected"] + r["unmatched_faults"] + [
+                g["detected"] for g in r["faults"] if g["detected"]]
+            others = [e for e in reports if d["tick"] < e["tick"] < d["cleared_tick"]]
+            assert d["cleared_by"] == "operator" and others, (f, r["unmatched_faults"])
     assert r["by_kind"]["wrong_length"]["ignored"] and r["by_kind"]["unknown_id"]["ignored"]
     assert r["torque"]["ticks_over_limit"] == 0 and r["torque"]["non_finite"] == 0
     assert r["torque"]["ticks_logged"] == r["ticks"] >= 11900
