@@ -162,3 +162,19 @@ def validate_fields(obj, prefix: str = "", sep: str = ".") -> None:
         check, kw = spec
         name = f.metadata.get("label") or f.name
         check(getattr(obj, f.name), f"{prefix}{sep}{name}" if prefix else name, **kw)
+
+
+def read_toml(path, what: str) -> dict:
+    """The TOML file ``path`` as a dict; a missing, unreadable or malformed file is a
+    :class:`~exotraj.errors.ConfigError` that starts with ``what`` (naming the file to the user)."""
+    import tomllib
+    from pathlib import Path
+
+    try:
+        return tomllib.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{what}: cannot read {path}: file not found") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{what}: cannot read {path} ({getattr(e, 'strerror', None) or e})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{what}: {path} is not valid TOML ({e})") from None

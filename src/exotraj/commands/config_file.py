@@ -10,10 +10,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-import tomllib
 from pathlib import Path
 
 from exotraj.errors import ConfigError
+from exotraj.validation import read_toml
 
 
 def add_config_arg(p: argparse.ArgumentParser) -> None:
@@ -83,12 +83,7 @@ def read_config(path: str | Path, sp: argparse.ArgumentParser) -> dict:
     """``{dest: value}`` of the options in the TOML file ``path`` for the (sub)parser ``sp``."""
     path = Path(path)
     where = f"--config {path}"
-    try:
-        d = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{where}: file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{where}: not valid TOML: {e}") from None
+    d = read_toml(path, where)
     out: dict = {}
     sets: list[str] = []
     for key, v in d.items():

@@ -32,11 +32,11 @@ read, so a bad value is refused with the key that holds it before any trial runs
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 from exotraj.errors import ConfigError
+from exotraj.validation import read_toml
 
 KINDS = ("int", "float", "log-float", "categorical")
 
@@ -258,12 +258,7 @@ def parse_space(d: dict, model: str, preset: str = "cpu", fixed: dict | None = N
 def load_space(path: str | Path, model: str, preset: str = "cpu", fixed: dict | None = None) -> SearchSpace:
     """Read and validate the search space file ``path`` (TOML)."""
     path = Path(path)
-    try:
-        d = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"search space file {path} not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"search space file {path}: not valid TOML: {e}") from None
+    d = read_toml(path, "search space file")
     try:
         return parse_space(d, model, preset, fixed)
     except ConfigError as e:

@@ -191,7 +191,7 @@ def refit_head_toward_parent(model: Predictor, train_ws, val_ws, lambdas=TOWARD_
     the parent's, so the network's output keeps its meaning. Returns a summary."""
     import torch
 
-    from exotraj.models.head import _fit_rows, _stats
+    from exotraj.models.head import _fit_rows, centred_moments
     from exotraj.models.train import val_rows, validation_loss
 
     head = model.anchor_head
@@ -201,16 +201,8 @@ def refit_head_toward_parent(model: Predictor, train_ws, val_ws, lambdas=TOWARD_
         raise ExotrajError("refitting the linear part toward the parent needs validation windows (to choose "
                            "its strength); the validation block is empty")
     rows = _fit_rows(len(train_ws), max_windows)
-    D_in, D_out = head.n_inputs, head.W.shape[1]
-    zz, zd, zs, ds, n = np.zeros((D_in, D_in)), np.zeros((D_in, D_out)), np.zeros(D_in), np.zeros(D_out), 0
-    for z, d in _stats(head, model, train_ws, rows):
-        zz += z.T @ z
-        zd += z.T @ d
-        zs += z.sum(0)
-        ds += d.sum(0)
-        n += len(z)
-    zm, dm = zs / n, ds / n
-    czz, czd = zz / n - np.outer(zm, zm), zd / n - np.outer(zm, dm)
+    D_in = head.n_inputs
+    czz, czd, zm, dm, n = centred_moments(head, model, train_ws, rows)
     W0, b0 = head.W.detach().double().cpu().numpy(), head.b.detach().double().cpu().numpy()
     vrows = val_rows(val_ws, 2048)
     dev = torch.device("cpu")

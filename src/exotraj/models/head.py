@@ -104,6 +104,22 @@ def _stats(head: AnchoredHead, model, ws, rows: np.ndarray, chunk: int = 4096):
         yield z, d
 
 
+def centred_moments(head: AnchoredHead, model, ws, rows: np.ndarray):
+    """``(czz, czd, zm, dm, n)``: the covariance of the linear inputs, their cross-covariance with
+    the change to predict, both means and the window count, over ``rows`` of ``ws`` (centred, so
+    that a ridge solve does not shrink the intercept: ``b = dm - zm W``)."""
+    D_in, D_out = head.n_inputs, head.W.shape[1]
+    zz, zd, zs, ds, n = np.zeros((D_in, D_in)), np.zeros((D_in, D_out)), np.zeros(D_in), np.zeros(D_out), 0
+    for z, d in _stats(head, model, ws, rows):
+        zz += z.T @ z
+        zd += z.T @ d
+        zs += z.sum(0)
+        ds += d.sum(0)
+        n += len(z)
+    zm, dm = zs / n, ds / n
+    return zz / n - np.outer(zm, zm), zd / n - np.outer(zm, dm), zm, dm, n
+
+
 def fit_head(model, train_ws, val_ws, lambdas=(1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-1, 1.0), max_windows: int = 200_000,
              log=None) -> dict:
     """Fit the head's ridge regression in closed form; the strength is chosen on ``val_ws``.
@@ -116,18 +132,7 @@ def fit_head(model, train_ws, val_ws, lambdas=(1e-6, 1e-5, 1e-4, 1e-3, 1e-2, 1e-
     head: AnchoredHead = model.anchor_head
     rows = _fit_rows(len(train_ws), max_windows)
     D_in, D_out = head.n_inputs, head.W.shape[1]
-    zz = np.zeros((D_in, D_in))
-    zd = np.zeros((D_in, D_out))
-    zs, ds, n = np.zeros(D_in), np.zeros(D_out), 0
-    for z, d in _stats(head, model, train_ws, rows):
-        zz += z.T @ z
-        zd += z.T @ d
-        zs += z.sum(0)
-        ds += d.sum(0)
-        n += len(z)
-    zm, dm = zs / n, ds / n
-    czz = zz / n - np.outer(zm, zm)
-    czd = zd / n - np.outer(zm, dm)
+    czz, czd, zm, dm, n = centred_moments(head, model, train_ws, rows)
     w_chan = 1.0 / np.tile(model.targ_std.double().numpy(), head.pred_steps) ** 2
     if val_ws is not None and len(val_ws):
         vz, vd = map(np.concatenate, zip(*_stats(head, model, val_ws, _fit_rows(len(val_ws), 20_000))))

@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import math
 import re
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -56,6 +55,7 @@ from exotraj.data.channels import ACTIVITIES
 from exotraj.data.importer.resample import INTERPOLANTS
 from exotraj.data.importer.units import Unit, check_feeds, parse_unit
 from exotraj.errors import ConfigError
+from exotraj.validation import read_toml
 from exotraj.timing import Timing
 
 FORMAT = "exotraj-import-map"
@@ -393,10 +393,5 @@ def load_map(path: str | Path) -> ImportMap:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"{path}: import map file does not exist")
-    try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, UnicodeDecodeError) as e:
-        raise ConfigError(f"{path}: cannot read the import map ({e})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML ({e})") from None
+    data = read_toml(path, f"{path}: the import map")
     return parse_map(data, str(path))

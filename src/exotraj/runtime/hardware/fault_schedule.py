@@ -24,11 +24,11 @@ accelerometer and gyroscope channels offset by ``value``).
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from exotraj.errors import ConfigError
+from exotraj.validation import read_toml
 
 MOTOR_KINDS = ("lost", "late", "error", "over_temperature", "bus_error", "wrong_length", "unknown_id", "silent")
 IMU_KINDS = ("imu_silent", "imu_jump")
@@ -104,12 +104,7 @@ def _uses(kind: str, key: str) -> bool:
 
 def load_schedule(path: str | Path) -> FaultSchedule:
     """Read a schedule file (TOML, ``[[fault]]`` tables, the module doc's format)."""
-    try:
-        raw = tomllib.loads(Path(path).read_text())
-    except OSError as e:
-        raise ConfigError(f"--faults {path}: cannot read ({e.strerror or e})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"--faults {path}: not valid TOML ({e})") from None
+    raw = read_toml(path, f"--faults {path}")
     rows = raw.get("fault", [])
     if set(raw) - {"fault"} or not isinstance(rows, list):
         raise ConfigError(f"--faults {path}: expected only [[fault]] tables, got keys {sorted(raw)}")
