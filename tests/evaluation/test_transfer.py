@@ -334,3 +334,73 @@ def test_a_legacy_source_fine_tunes_and_trains_from_scratch_with_its_own_loss_we
     T.run_transfer(src, data, ["S01"], ["S02"], cfg, tcfg, out_dir=tmp_path / "rows", log=lambda *a: None)
     for mode in ("fine-tuned", "from-scratch"):
         assert read_payload(tmp_path / "rows" / f"{mode}_0.3min")["config"]["loss_weight"] == "step"
+
+
+def test_replay_windows_lie_in_the_pool_and_count_the_share():
+    from exotraj.models.finetune import rehearsal_count, replay_segments
+
+    assert rehearsal_count(100, 0.5) == 100 and rehearsal_count(100, 0.75) == 300 and rehearsal_count(100, 0) == 0
+    with pytest.raises(ExotrajError, match="rehearsal share"):
+        rehearsal_count(100, 1.0)
+    pool = [Segment(0, 0, 500), Segment(1, 100, 140), Segment(2, 0, 2000)]  # trial 1 is shorter than a window
+    rng = np.random.default_rng(0)
+    segs = replay_segments(None, pool, 400, 90, rng, offset=10)
+    assert len(segs) == 400
+    assert all(s.stop - s.start == 90 for s in segs)
+    assert {s.trial for s in segs} == {10, 12}  # shifted by the offset; the short segment never drawn
+    assert all(0 <= s.start and s.stop <= (500 if s.trial == 10 else 2000) for s in segs)
+    # uniform over the samples: the 2000-sample trial is drawn about 1911 / (411 + 1911) of the time
+    share = np.mean([s.trial == 12 for s in segs])
+    assert abs(share - 1911 / 2322) < 0.06
+    again = replay_segments(None, pool, 400, 90, np.random.default_rng(0), offset=10)
+    assert again == segs
+
+
+def test_fine_tuning_with_rehearsal_mixes_the_sources_own_data(prepared, tmp_path, monkeypatch):
+    import exotraj.models.train as MT
+    from exotraj.models.finetune import parent_training_data
+    from exotraj.models.registry import read_payload
+
+    P = prepared
+    src, feats, tcfg = _tiny_source(P, tmp_path)
+    payload = torch.load(src / "model.pt", map_location="cpu", weights_only=True)
+    payload["extra"].update(dataset="synthetic", train_subjects=["S03"])
+    torch.save(payload, src / "model.pt")
+    replay, record = parent_training_data(src, PreprocessConfig(features="hips-only").to_dict())
+    assert {p.trial.subject for p in replay} == {"S03"} and record[0]["dataset"] == "synthetic"
+    # the run loads the source's data itself (the default share, None = FT_REHEARSAL = 0.5)
+    data = T.TransferData(source=P, adapt=P, features=feats,
+                          adapt_preprocess=PreprocessConfig(features="hips-only").to_dict())
+    cfg = T.TransferConfig(adapt_minutes=(0.3,), max_windows=20, modes=("fine-tuned", "from-scratch"))
+    seen, real_train = [], MT.train_predictor
+
+    def spy(model, train_ws, *a, **k):
+        seen.append(train_ws)
+        return real_train(model, train_ws, *a, **k)
+
+    monkeypatch.setattr(MT, "train_predictor", spy)
+    res = T.run_transfer(src, data, ["S01"], ["S02"], cfg, tcfg, out_dir=tmp_path / "adapted", log=lambda *a: None)
+    ft_ws, fs_ws = seen
+
+    def subjects(ws):
+        return [ws.prepared[i].trial.subject for i in ws.index[:, 0]]
+
+    assert set(subjects(ft_ws)) == {"S01", "S03"}  # the adaptation person and the source's own subject
+    n_s03 = subjects(ft_ws).count("S03")
+    assert n_s03 == pytest.approx(len(ft_ws) / 2, abs=1)  # share 0.5 of the windows
+    assert set(subjects(fs_ws)) == {"S01"}  # from scratch trains on the adaptation minutes only
+    saved = read_payload(res["rows"][0]["run_dir"])["extra"]["rehearsal"]
+    assert saved["share"] == 0.5 and saved["replay_windows"] == n_s03
+    # a checkpoint that does not say what it was trained on: a clear error naming the way out
+    payload["extra"].pop("dataset")
+    torch.save(payload, src / "model.pt")
+    with pytest.raises(ConfigError, match="--rehearsal 0"):
+        parent_training_data(src, PreprocessConfig(features="hips-only").to_dict())
+    data = T.TransferData(source=P, adapt=P, features=feats)
+    with pytest.raises(ConfigError, match="--rehearsal 0"):  # asked for: refused
+        T.run_transfer(src, data, ["S01"], ["S02"], T.TransferConfig(adapt_minutes=(0.3,), rehearsal=0.5,
+                                                                     modes=("fine-tuned",)), tcfg, log=print)
+    notes = []  # the default: off, with a note
+    res = T.run_transfer(src, data, ["S01"], ["S02"], T.TransferConfig(adapt_minutes=(0.3,), max_windows=20,
+                                                                       modes=("fine-tuned",)), tcfg, log=notes.append)
+    assert any(n.startswith("rehearsal off") for n in notes) and res["adaptation"]["rehearsal"]["share"] == 0.0

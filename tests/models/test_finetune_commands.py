@@ -79,3 +79,33 @@ def test_init_from_cli_refit_toward_parent_l2sp_and_the_fine_tuning_budget(tmp_p
     # --max-steps was given and kept; the unset learning rate and time cap are the fine-tuning budget's
     tc = extra["train_config"]
     assert tc["max_steps"] == 6 and tc["lr"] == FT_LR and tc["max_minutes"] == FT_MAX_MINUTES
+
+
+def test_init_from_rehearses_the_parents_own_data(tmp_path, capsys):
+    parent = tmp_path / "parent"
+    assert main(["train", "--model", "fastfm", "--train-subjects", "S01,S02", "--out", str(parent),
+                 *BASE, *FLOW]) == 0
+    # the parent recorded where its data lies (single dataset too), so the child can rehearse it
+    assert read_payload(parent)["extra"]["datasets"][0]["dataset"] == "synthetic"
+    child = tmp_path / "child"
+    assert main(["train", "--model", "fastfm", "--train-subjects", "S03", "--out", str(child), *BASE,
+                 "--init-from", str(parent), "--rehearsal", "0.25"]) == 0
+    rec = read_payload(child)["extra"]["rehearsal"]
+    assert rec["share"] == 0.25 and rec["replay_windows"] == round(rec["adapt_windows"] / 3)
+    assert rec["data"][-1]["subjects"] == ["S01", "S02"]
+    # a parent that does not say what it was trained on: refused when asked for, named in the error
+    payload = torch.load(parent / "model.pt", map_location="cpu", weights_only=True)
+    payload["extra"].pop("dataset")
+    torch.save(payload, parent / "model.pt")
+    assert main(["train", "--model", "fastfm", "--train-subjects", "S03", "--out", str(tmp_path / "c2"), *BASE,
+                 "--init-from", str(parent), "--rehearsal", "0.25"]) == 2
+    assert "--rehearsal 0" in capsys.readouterr().err
+    # the default share where the parent's data is not found: said, and fine-tuned without it
+    assert main(["train", "--model", "fastfm", "--train-subjects", "S03", "--out", str(tmp_path / "c4"), *BASE,
+                 "--init-from", str(parent)]) == 0
+    assert "rehearsal off" in capsys.readouterr().err
+    assert "rehearsal" not in read_payload(tmp_path / "c4")["extra"]
+    # 0 turns it off: no record
+    assert main(["train", "--model", "fastfm", "--train-subjects", "S03", "--out", str(tmp_path / "c3"), *BASE,
+                 "--init-from", str(parent), "--rehearsal", "0"]) == 0
+    assert "rehearsal" not in read_payload(tmp_path / "c3")["extra"]

@@ -38,7 +38,9 @@ def _train_data(args):
     ``DATASET:SUBJECT`` / ``DATASET:*`` selectors."""
     if "," not in args.dataset:
         P, prep = _load(args)
-        return P, prep, _split(args, P), {}
+        # where the data lies, so that fine-tuning can rehearse it (exotraj transfer --rehearsal)
+        rec = [{"dataset": args.dataset, "root": args.root, "subjects": sorted({p.trial.subject for p in P})}]
+        return P, prep, _split(args, P), {"datasets": rec}
     from exotraj.data.multi import load_multi, parse_datasets
     from exotraj.data.splits import SplitConfig, make_split
 
@@ -209,6 +211,7 @@ def register(sub) -> None:
                         "the parent's (strength chosen on validation)")
     g.add_argument("--l2sp", type=float, default=0.0, metavar="W",
                    help="with --init-from: L2-SP penalty W * ||theta - theta_parent||^2 (default 0: off)")
+    O.add_rehearsal_args(g, "with --init-from: ")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("evaluate", help="metrics and latency of a trained predictor")

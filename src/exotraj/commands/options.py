@@ -137,4 +137,18 @@ def fit_recipe(args):
                      freeze_encoder=getattr(args, "freeze_encoder", False),
                      refit_normalization=getattr(args, "refit_normalization", False),
                      refit_toward_parent=getattr(args, "refit_head_toward_parent", False),
-                     l2sp=getattr(args, "l2sp", 0.0) or 0.0)
+                     l2sp=getattr(args, "l2sp", 0.0) or 0.0,
+                     rehearsal=getattr(args, "rehearsal", None), replay_root=getattr(args, "replay_root", None))
+
+
+def add_rehearsal_args(p, prefix: str = "") -> None:
+    """``--rehearsal`` and ``--replay-root`` (fine-tuning on the parent's data as well)."""
+    from exotraj.models.finetune import FT_REHEARSAL
+
+    p.add_argument("--rehearsal", type=float, default=None, metavar="SHARE",
+                   help=prefix + "share of each batch drawn from the parent's own training data (experience "
+                        f"replay; default {FT_REHEARSAL:g}, skipped with a note where that data is not found; "
+                        "0: off)")
+    p.add_argument("--replay-root", default=None, metavar="DIR[,DIR]",
+                   help=prefix + "folders of the parent's training datasets for --rehearsal, in its order "
+                        "(default: the folders its checkpoint recorded)")

@@ -22,7 +22,7 @@ def cmd_transfer(args) -> int:
                            stride=args.stride, max_windows=args.max_windows, freeze_encoder=args.freeze_encoder,
                            refit_normalization=args.refit_normalization, finetune_lr=args.finetune_lr,
                            val_block_s=args.val_block_s, refit_toward_parent=args.refit_head_toward_parent,
-                           l2sp=args.l2sp, nfe=args.nfe,
+                           l2sp=args.l2sp, rehearsal=args.rehearsal, replay_root=args.replay_root, nfe=args.nfe,
                            seeds=tuple(seed_list(args.seeds, args.seed)) if args.seeds else (),
                            modes=tuple(csv_list(args.modes)) or T.MODES)
     data = T.load_transfer_data(args.source, args.dataset, args.root, sorted(set(adapt + test)) or None, args.features)
@@ -49,7 +49,7 @@ def cmd_transfer(args) -> int:
 
 
 def register(sub) -> None:
-    from exotraj.commands.options import add_budget_args
+    from exotraj.commands.options import add_budget_args, add_rehearsal_args
 
     p = sub.add_parser("transfer", help="a trained model on a new device: zero-shot, fine-tuned, from scratch "
                                         "per minutes of adaptation data")
@@ -82,6 +82,7 @@ def register(sub) -> None:
                         "toward the source's (strength chosen on validation)")
     p.add_argument("--l2sp", type=float, default=0.0, metavar="W",
                    help="fine-tuning: L2-SP penalty W * ||theta - theta_source||^2 (default 0: off)")
+    add_rehearsal_args(p, "fine-tuning: ")
     p.add_argument("--freeze-encoder", action="store_true", help="fine-tune past the encoder only")
     p.add_argument("--refit-normalization", action="store_true",
                    help="fine-tune with the new data's normalisation (default: the source's)")

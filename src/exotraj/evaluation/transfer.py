@@ -45,6 +45,7 @@ from exotraj.data.preprocess import PreparedTrial
 from exotraj.data.splits import SplitConfig, segment_record
 from exotraj.data.windows import Segment, WindowSet
 from exotraj.errors import ConfigError, ExotrajError
+from exotraj.models.finetune import FT_REHEARSAL
 from exotraj.validation import in_range, nonnegative, positive, positive_int, validate_fields
 
 SPLITS = ("by-subject", "by-time")
@@ -69,6 +70,11 @@ class TransferConfig:
     finetune_lr: float | None = None
     refit_toward_parent: bool = False
     l2sp: float = nonnegative(0.0)
+    #: share of each fine-tuning batch from the source's own training data (None: the default
+    #: share, :data:`~exotraj.models.finetune.FT_REHEARSAL`, off with a note where that data is
+    #: not found); ``replay_root``: its folders (None: those the source recorded)
+    rehearsal: float | None = None
+    replay_root: str | None = None
     nfe: int | None = None
     seeds: tuple = ()
     modes: tuple = MODES
@@ -97,6 +103,8 @@ class TransferConfig:
         bad = [m for m in self.modes if m not in MODES]
         if bad:
             raise ConfigError(f"transfer modes must be in {MODES}, got {bad}")
+        if self.rehearsal is not None and not 0 <= self.rehearsal < 1:
+            raise ConfigError(f"--rehearsal: expected a share in [0, 1), got {self.rehearsal!r}")
         validate_fields(self)
 
     def to_dict(self) -> dict:
@@ -335,6 +343,9 @@ class TransferData:
     features: tuple[str, ...]
     adapt_preprocess: dict = field(default_factory=dict)
     dataset: str | None = None
+    #: the source's own training trials on the adaptation features (rehearsal; empty: not loaded)
+    replay: list[PreparedTrial] = field(default_factory=list)
+    replay_record: list[dict] = field(default_factory=list)
 
 
 def load_transfer_data(source_dir: str | Path, dataset: str, root=None, subjects=None,
@@ -396,6 +407,20 @@ def _zeros_like(ade: dict) -> dict:
     return {g: {h: 0.0 for h in by_h} for g, by_h in ade.items()}
 
 
+def _rehearsal_data(source_dir, data: TransferData, cfg: TransferConfig, log) -> float:
+    """The rehearsal share of the fine-tuned rows, with the source's training data loaded into
+    ``data`` once when it is needed and not there yet (see :class:`TransferConfig`)."""
+    from exotraj.models.finetune import rehearsal_data
+
+    if "fine-tuned" not in cfg.modes or all(k == 0 for k in cfg.adapt_minutes):
+        return 0.0
+    if data.replay:
+        return FT_REHEARSAL if cfg.rehearsal is None else float(cfg.rehearsal)
+    share, data.replay, data.replay_record = rehearsal_data(source_dir, data.adapt_preprocess, cfg.rehearsal,
+                                                            cfg.replay_root, log)
+    return share
+
+
 def run_transfer(source_dir: str | Path, data: TransferData, adapt_subjects: list[str], test_subjects: list[str],
                  cfg: TransferConfig, tcfg, out_dir: str | Path | None = None, log=print,
                  given: frozenset = frozenset()) -> dict:
@@ -405,7 +430,7 @@ def run_transfer(source_dir: str | Path, data: TransferData, adapt_subjects: lis
     the fine-tuned and from-scratch budgets are :func:`~exotraj.models.finetune.finetune_budget`'s
     for the adaptation minutes (from scratch at ``tcfg``'s learning rate)."""
     from exotraj.models.finetune import (FT_LR, add_l2sp, build_finetune, finetune_budget, parent_config,
-                                         refit_head_toward_parent)
+                                         refit_head_toward_parent, rehearsal_windows)
     from exotraj.models.legacy import saved_nfe
     from exotraj.models.registry import build_predictor, load_predictor, read_payload
     from exotraj.models.train import fit_normalizer, seed_everything, train_predictor
@@ -428,6 +453,8 @@ def run_transfer(source_dir: str | Path, data: TransferData, adapt_subjects: lis
     feats = tuple(data.features)
     rows: list[dict] = []
     adapt_record: dict = {"order": {s: recording_order(P, s) for s in adapt_subjects}}
+    share = _rehearsal_data(source_dir, data, cfg, log)
+    adapt_record["rehearsal"] = {"share": share, "data": data.replay_record if share else None}
     out = Path(out_dir) if out_dir is not None else None
     base = {"test_subjects": sorted({P[s.trial].trial.subject for s in test}), "split": cfg.split}
     for k in cfg.adapt_minutes:
@@ -477,14 +504,19 @@ def run_transfer(source_dir: str | Path, data: TransferData, adapt_subjects: lis
                     if cfg.refit_toward_parent and parent["linear_head"] == "parent":
                         extra["linear_refit"] = refit_head_toward_parent(model, tr_ws, va_ws, log=log)
                     add_l2sp(model, cfg.l2sp)
+                    fit_ws = tr_ws
+                    if share > 0:
+                        fit_ws, info = rehearsal_windows(tr_ws, data.replay, share, seed)
+                        extra["rehearsal"] = dict(info, data=data.replay_record)
                 else:
                     model = build_predictor(name, preset or "cpu", timing, feats, norm, **conf)
                     t, extra = finetune_budget(t0, per_subject, given, lr=None), {}
+                    fit_ws = tr_ws
                 model.nfe = nfe
                 extra.update(preprocess=data.adapt_preprocess, dataset=data.dataset,
                              train_subjects=list(adapt_subjects), adapt_minutes=k)
                 rd = out / (f"{mode}_{k}min" + (f"_s{seed}" if len(seeds) > 1 else "")) if out is not None else None
-                s = train_predictor(model, tr_ws, va_ws, t, rd, extra=extra, progress=False, log=log,
+                s = train_predictor(model, fit_ws, va_ws, t, rd, extra=extra, progress=False, log=log,
                                     start_eval=mode == "fine-tuned")
                 model.nfe = nfe
                 r = _score(model, P, test, cfg.stride, cfg.max_windows)

@@ -30,7 +30,10 @@ class FitRecipe:
     ``freeze_encoder`` / ``refit_normalization``, ``refit_toward_parent`` (the anchored head's
     linear part refitted by ridge toward the parent's) and ``l2sp`` (the L2-SP weight); with
     ``finetune_budget`` the budget fields left at their defaults are
-    :func:`~exotraj.models.finetune.finetune_budget`'s for the training minutes."""
+    :func:`~exotraj.models.finetune.finetune_budget`'s for the training minutes; ``rehearsal``:
+    the share of each batch drawn from the parent's own training data (read from
+    ``replay_root``, else the folders the parent recorded; None: the default share, 0: none;
+    :func:`~exotraj.models.finetune.rehearse`)."""
 
     preset: str = "cpu"
     train: TrainConfig = field(default_factory=TrainConfig)
@@ -44,6 +47,8 @@ class FitRecipe:
     refit_toward_parent: bool = False
     l2sp: float = 0.0
     finetune_budget: bool = True
+    rehearsal: float | None = None
+    replay_root: str | None = None
 
     def timing(self) -> Timing:
         return Timing() if self.obs_steps is None else Timing(obs_steps=self.obs_steps)
@@ -79,7 +84,7 @@ def fit_predictor(name: str, P, split, prep_cfg, recipe: FitRecipe, out_dir: str
                             **(overrides or {}))
     if init:
         from exotraj.models.finetune import (add_l2sp, finetune_budget, given_fields, init_from,
-                                             refit_head_toward_parent)
+                                             refit_head_toward_parent, rehearse)
 
         parent = init_from(model, init, freeze_encoder=recipe.freeze_encoder,
                            refit_normalization=recipe.refit_normalization)
@@ -90,6 +95,10 @@ def fit_predictor(name: str, P, split, prep_cfg, recipe: FitRecipe, out_dir: str
         if recipe.finetune_budget and not resume:
             minutes = sum(s.stop - s.start for s in split.train) / timing.rate_hz / 60
             tcfg = finetune_budget(tcfg, minutes, given_fields(tcfg))
+        train_ws, rec = rehearse(train_ws, init, prep_cfg.to_dict(), recipe.rehearsal, tcfg.seed,
+                                 recipe.replay_root, log=log)
+        if rec is not None:
+            extra["rehearsal"] = rec
     ex = {"preprocess": prep_cfg.to_dict(), "dataset": recipe.dataset,
           "train_subjects": list(split.train_subjects), "split_seed": recipe.split_seed,
           "test_subjects": test_subjects_of(P, split), "split_segments": split_record(P, split)}
