@@ -143,7 +143,7 @@ def fit_recipe(args):
 
 def add_rehearsal_args(p, prefix: str = "") -> None:
     """``--rehearsal`` and ``--replay-root`` (fine-tuning on the parent's data as well)."""
-    from exotraj.models.finetune import FT_REHEARSAL
+    from exotraj.models.rehearsal import FT_REHEARSAL
 
     p.add_argument("--rehearsal", type=float, default=None, metavar="SHARE",
                    help=prefix + "share of each batch drawn from the parent's own training data (experience "

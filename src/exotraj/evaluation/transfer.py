@@ -45,7 +45,7 @@ from exotraj.data.preprocess import PreparedTrial
 from exotraj.data.splits import SplitConfig, segment_record
 from exotraj.data.windows import Segment, WindowSet
 from exotraj.errors import ConfigError, ExotrajError
-from exotraj.models.finetune import FT_REHEARSAL
+from exotraj.models.rehearsal import FT_REHEARSAL
 from exotraj.validation import in_range, nonnegative, positive, positive_int, validate_fields
 
 SPLITS = ("by-subject", "by-time")
@@ -71,7 +71,7 @@ class TransferConfig:
     refit_toward_parent: bool = False
     l2sp: float = nonnegative(0.0)
     #: share of each fine-tuning batch from the source's own training data (None: the default
-    #: share, :data:`~exotraj.models.finetune.FT_REHEARSAL`, off with a note where that data is
+    #: share, :data:`~exotraj.models.rehearsal.FT_REHEARSAL`, off with a note where that data is
     #: not found); ``replay_root``: its folders (None: those the source recorded)
     rehearsal: float | None = None
     replay_root: str | None = None
@@ -410,7 +410,7 @@ def _zeros_like(ade: dict) -> dict:
 def _rehearsal_data(source_dir, data: TransferData, cfg: TransferConfig, log) -> float:
     """The rehearsal share of the fine-tuned rows, with the source's training data loaded into
     ``data`` once when it is needed and not there yet (see :class:`TransferConfig`)."""
-    from exotraj.models.finetune import rehearsal_data
+    from exotraj.models.rehearsal import rehearsal_data
 
     if "fine-tuned" not in cfg.modes or all(k == 0 for k in cfg.adapt_minutes):
         return 0.0
@@ -430,7 +430,8 @@ def run_transfer(source_dir: str | Path, data: TransferData, adapt_subjects: lis
     the fine-tuned and from-scratch budgets are :func:`~exotraj.models.finetune.finetune_budget`'s
     for the adaptation minutes (from scratch at ``tcfg``'s learning rate)."""
     from exotraj.models.finetune import (FT_LR, add_l2sp, build_finetune, finetune_budget, parent_config,
-                                         refit_head_toward_parent, rehearsal_windows)
+                                         refit_head_toward_parent)
+    from exotraj.models.rehearsal import rehearsal_windows
     from exotraj.models.legacy import saved_nfe
     from exotraj.models.registry import build_predictor, load_predictor, read_payload
     from exotraj.models.train import fit_normalizer, seed_everything, train_predictor

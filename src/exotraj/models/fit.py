@@ -33,7 +33,7 @@ class FitRecipe:
     :func:`~exotraj.models.finetune.finetune_budget`'s for the training minutes; ``rehearsal``:
     the share of each batch drawn from the parent's own training data (read from
     ``replay_root``, else the folders the parent recorded; None: the default share, 0: none;
-    :func:`~exotraj.models.finetune.rehearse`)."""
+    :func:`~exotraj.models.rehearsal.rehearse`)."""
 
     preset: str = "cpu"
     train: TrainConfig = field(default_factory=TrainConfig)
@@ -84,7 +84,8 @@ def fit_predictor(name: str, P, split, prep_cfg, recipe: FitRecipe, out_dir: str
                             **(overrides or {}))
     if init:
         from exotraj.models.finetune import (add_l2sp, finetune_budget, given_fields, init_from,
-                                             refit_head_toward_parent, rehearse)
+                                             refit_head_toward_parent)
+        from exotraj.models.rehearsal import rehearse
 
         parent = init_from(model, init, freeze_encoder=recipe.freeze_encoder,
                            refit_normalization=recipe.refit_normalization)
