@@ -82,6 +82,8 @@ def test_config_validation():
     with pytest.raises(ConfigError, match="split must be"):
         T.TransferConfig(split="random")
     assert T.TransferConfig(adapt_minutes=("0", "1.5", "all")).adapt_minutes == (0, 1.5, "all")
+    with pytest.raises(ConfigError, match=r"--rehearsal: expected a share in \[0, 1\), got 1.0"):
+        T.TransferConfig(rehearsal=1.0)
 
 
 BASE = ["--obs-steps", "50", "--max-steps", "6", "--batch-size", "8", "--val-every", "3", "--threads", "1",

@@ -105,6 +105,13 @@ def test_init_from_rehearses_the_parents_own_data(tmp_path, capsys):
                  "--init-from", str(parent)]) == 0
     assert "rehearsal off" in capsys.readouterr().err
     assert "rehearsal" not in read_payload(tmp_path / "c4")["extra"]
+    # a share out of range, or rehearsal without a parent: refused before any work
+    assert main(["train", "--model", "fastfm", "--train-subjects", "S03", "--out", str(tmp_path / "c5"), *BASE,
+                 "--init-from", str(parent), "--rehearsal", "1.5"]) == 2
+    assert "expected a share in [0, 1), got 1.5" in capsys.readouterr().err
+    assert main(["train", "--model", "fastfm", "--train-subjects", "S03", "--out", str(tmp_path / "c6"), *BASE,
+                 "--rehearsal", "0.5"]) == 2
+    assert "needs --init-from" in capsys.readouterr().err
     # 0 turns it off: no record
     assert main(["train", "--model", "fastfm", "--train-subjects", "S03", "--out", str(tmp_path / "c3"), *BASE,
                  "--init-from", str(parent), "--rehearsal", "0"]) == 0

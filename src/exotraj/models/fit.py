@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from exotraj.errors import ExotrajError
+from exotraj.errors import ConfigError, ExotrajError
 from exotraj.models.train import TrainConfig
 from exotraj.timing import Timing
 
@@ -49,6 +49,13 @@ class FitRecipe:
     finetune_budget: bool = True
     rehearsal: float | None = None
     replay_root: str | None = None
+
+    def __post_init__(self):
+        if self.rehearsal is not None:
+            if not 0 <= self.rehearsal < 1:
+                raise ConfigError(f"--rehearsal: expected a share in [0, 1), got {self.rehearsal!r}")
+            if self.rehearsal > 0 and not self.init_from:
+                raise ConfigError("--rehearsal rehearses the parent's data: it needs --init-from RUN_DIR")
 
     def timing(self) -> Timing:
         return Timing() if self.obs_steps is None else Timing(obs_steps=self.obs_steps)
