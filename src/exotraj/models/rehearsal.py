@@ -24,12 +24,12 @@ from exotraj.models.registry import read_payload
 
 #: share of each fine-tuning batch rehearsed from the parent's training data when none is given,
 #: chosen like the fine-tuning budget (:mod:`exotraj.models.finetune`) on the tmech people by
-#: time (k = 1 minute, seed 0, ADE@40 against zero-shot Quinn 0.9625 / Zhimin 1.7072): share 0 gives 0.862 (3 seeds) / 1.807
-#: (-10.4 % / +5.9 %), 0.25 0.907 / 1.736 (-5.8 % / +1.7 %), 0.5 0.941 / 1.693 (-2.3 % / -0.8 %),
-#: 0.75 0.956 / 1.708 (-0.7 % / +0.0 %); 0.5 at lr 1e-3 0.967 on Quinn; 0.5 with 800 steps
-#: 0.941 / 1.698 (no better than 400). 0.5 is the one share
-#: better than zero-shot for both people: less gain where the later data is like the first
-#: minute, no loss where it is not.
+#: time (k = 1 minute, seed 0, ADE@40 against zero-shot Quinn 0.9625 / Zhimin 1.7072): share 0
+#: gives 0.862 (3 seeds) / 1.807 (-10.4 % / +5.9 %), 0.25 0.907 / 1.736 (-5.8 % / +1.7 %), 0.5
+#: 0.941 / 1.693 (-2.3 % / -0.8 %), 0.75 0.956 / 1.708 (-0.7 % / +0.0 %); 0.5 at lr 1e-3 0.967
+#: on Quinn; 0.5 with 800 steps 0.941 / 1.698 (no better than 400). 0.5 is the one share better
+#: than zero-shot for both people: less gain where the later data is like the first minute, no
+#: loss where it is not.
 FT_REHEARSAL = 0.5
 
 
