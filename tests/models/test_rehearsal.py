@@ -24,3 +24,25 @@ def test_replay_windows_lie_in_the_pool_and_count_the_share():
     assert abs(share - 1911 / 2322) < 0.06
     again = replay_segments(pool, 400, 90, np.random.default_rng(0), offset=10)
     assert again == segs
+
+
+def test_the_default_share_is_off_with_a_note_where_the_parents_data_cannot_serve(monkeypatch):
+    import exotraj.models.rehearsal as R
+    from exotraj.errors import ConfigError, DataError
+
+    def lacks(*a, **k):
+        raise DataError("AB01/x: features need channel(s) ['imu_x'] that this dataset lacks")
+
+    monkeypatch.setattr(R, "parent_training_data", lacks)
+    notes = []
+    assert R.rehearsal_data("parent", {}, None, log=notes.append) == (0.0, [], [])
+    assert notes and notes[0].startswith("rehearsal off: AB01/x")
+    with pytest.raises(DataError):  # asked for: the reason, not a silent fallback
+        R.rehearsal_data("parent", {}, 0.5, log=notes.append)
+
+    def unrecorded(*a, **k):
+        raise ConfigError("parent: the checkpoint does not say which dataset")
+
+    monkeypatch.setattr(R, "parent_training_data", unrecorded)
+    assert R.rehearsal_data("parent", {}, None, log=notes.append)[0] == 0.0
+    assert R.rehearsal_data("parent", {}, 0.0, log=notes.append) == (0.0, [], [])  # off: nothing read

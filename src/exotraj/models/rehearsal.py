@@ -19,7 +19,7 @@ from exotraj.data.multi import load_multi
 from exotraj.data.preprocess import PreprocessConfig
 from exotraj.data.readers import NEEDS_ROOT
 from exotraj.data.windows import Segment, WindowSet
-from exotraj.errors import ConfigError, ExotrajError
+from exotraj.errors import ConfigError, DataError, ExotrajError
 from exotraj.models.registry import read_payload
 
 #: share of each fine-tuning batch rehearsed from the parent's training data when none is given,
@@ -117,7 +117,7 @@ def rehearsal_data(parent_run_dir, preprocess: dict, share: float | None, roots:
         return 0.0, [], []
     try:
         replay, rec = parent_training_data(parent_run_dir, preprocess, roots)
-    except ConfigError as e:
+    except (ConfigError, DataError) as e:  # not found, or lacking the child's input channels
         if wanted:
             raise
         (log or (lambda s: print(s, file=sys.stderr)))(f"rehearsal off: {e}")
