@@ -133,7 +133,10 @@ def cmd_run(args: argparse.Namespace) -> int:
                         stop_on_fault=args.stop_on_fault, rearm_on_session=args.rearm_each_trial, pin_cpus=not args.no_pin,
                         inference_threads=args.inference_threads, nfe=args.nfe, rt_priority=args.rt_priority,
                         inference_process=not args.inference_in_thread, blend_rows=blend_rows,
-                        blend_ticks=blend_ticks)
+                        blend_ticks=blend_ticks,
+                        # a long run keeps only the summary's columns (the log holds them all); the
+                        # co-simulation's report reads the whole table
+                        table_columns="all" if args.device.startswith("cosim:") else "summary")
     mpc = loop_mpc_config(P_first=p_first) if args.controller == "mpc" else None
     if args.device.startswith("cosim:"):
         return _run_cosim(args, predictor, cfg, mpc)

@@ -237,7 +237,7 @@ def simulate(recording, controller: str, timing: Timing, cfg: CosimConfig = Cosi
     summary = lp.run()
     summary["inference_latency_s"] = rcfg.inference_latency_s
     n = dev.n
-    table, col = lp.recorder.table(), lp.recorder.col
+    table, col = lp.recorder.table(), lp.recorder.table_col
     # the recording object itself when the run covered it (callers group a trial's runs by it)
     res = CosimResult(controller=controller, plant=dev.plant.name, predictor=pname,
                       recording=rec if n == len(rec) else rec[:n],

@@ -73,7 +73,7 @@ def _split(summary: dict, lp, names: list[str]) -> dict:
     from exotraj.runtime.safety import OK
 
     table = lp.recorder.table()
-    col = lp.recorder.col
+    col = lp.recorder.table_col
     session = table[:, col["session"]].astype(np.int64)
     ok = table[:, col["safety_state"]] == OK
     # a tick's session is the frame's; ticks are the same as reads here (a replay never skips)
@@ -222,7 +222,7 @@ def _prediction_errors(lp) -> np.ndarray:
     from exotraj.data.channels import HIP_ANGLE
 
     table = lp.recorder.table()
-    col = lp.recorder.col
+    col = lp.recorder.table_col
     n = len(table)
     T_p = lp.timing.pred_steps
     session = table[:, col["session"]]

@@ -80,7 +80,7 @@ def loop_inputs(trial, predictor, timing: Timing | None = None, n_ref: int | Non
     lp = RuntimeLoop(predictor, rec, dev, cfg, controller_name="recorder")
     summary = lp.run()
     table = lp.recorder.table()
-    col = lp.recorder.col
+    col = lp.recorder.table_col
     stepped = np.isfinite(table[:, col["torque_cmd_l"]])
     ticks = np.flatnonzero(stepped)
     if len(ticks) != len(rec.states):  # one controller step per tick with a torque command

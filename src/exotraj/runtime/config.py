@@ -127,6 +127,9 @@ class RuntimeConfig:
     - ``blend_rows``: cross-fade each new prediction in from the active one over this many rows;
       ``blend_ticks``: over this many ticks, every row alike (:mod:`exotraj.runtime.schedule`;
       both 0: the paper's plain swap).
+    - ``table_columns``: what of each tick's row the loop keeps in memory for the run's end:
+      ``"all"`` (what the evaluations that read the run's table need) or ``"summary"`` (only the
+      columns of the summary, about a quarter of the row: long runs, whose log holds every column).
     """
 
     timing: Timing = field(default_factory=Timing)
@@ -151,6 +154,7 @@ class RuntimeConfig:
     nfe: int | None = None
     blend_rows: int = DEFAULT_BLEND_ROWS
     blend_ticks: int = DEFAULT_BLEND_TICKS
+    table_columns: str = "all"
 
     def __post_init__(self) -> None:
         if self.duration_s is not None:
@@ -173,6 +177,8 @@ class RuntimeConfig:
             v = getattr(self, name)
             if not isinstance(v, int) or v < 0:
                 raise ConfigError(f"{name} must be an integer >= 0 (0: the paper's plain swap), got {v!r}")
+        if self.table_columns not in ("all", "summary"):
+            raise ConfigError(f"table_columns must be 'all' or 'summary', got {self.table_columns!r}")
         if self.log_path is not None and not str(self.log_path).endswith((".parquet", ".csv", ".mcap")):
             raise ConfigError(f"log path must end in .parquet, .csv or .mcap, got {self.log_path!r}")
 

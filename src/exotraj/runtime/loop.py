@@ -95,7 +95,10 @@ class RuntimeLoop:
         self.inference = inference
         self.columns = _columns(self.channels)
         self.writer = LogWriter(cfg.log_path, self.columns) if cfg.log_path else None
-        self.recorder = TickRecorder(self.columns, max(1, int(round(cfg.log_flush_s / t.dt))), self.writer)
+        from exotraj.runtime.summary import summary_columns
+
+        keep = summary_columns(self.columns) if cfg.table_columns == "summary" else None
+        self.recorder = TickRecorder(self.columns, max(1, int(round(cfg.log_flush_s / t.dt))), self.writer, keep)
         if self.writer is not None:
             self.writer.attach(self)  # the MCAP log also records predictions and safety events
         self.predictions: list[tuple[int, int, np.ndarray]] = []  # (base tick, session, pred)

@@ -33,8 +33,20 @@ def _pct(x) -> dict:
     return {"p50": round(float(p50), 4), "p99": round(float(p99), 4), "max": round(float(x.max()), 4)}
 
 
+#: the loop's stages whose time the summary reports
+SUMMARY_STAGES = ("read", "check", "obs", "sched", "mpc", "safety", "write")
+
+
+def summary_columns(columns: list[str]) -> list[str]:
+    """The columns of a tick's row that :func:`summarize` reads (of ``columns``, the row's)."""
+    want = {"session", "new_sample", HIP_ANGLE["l"], HIP_ANGLE["r"], "torque_l", "torque_r", "tick_us",
+            "infer_sync_us", "wake_late_us", "safety_state", "deadline_miss", "solver_path", "solver_iters",
+            "solve_us", "tick_cpu_us", *[f"{s}_us" for s in SUMMARY_STAGES]}
+    return [c for c in columns if c in want]
+
+
 def online_ade(loop, table: np.ndarray) -> dict:
-    col = loop.recorder.col
+    col = loop.recorder.table_col
     T_p = loop.timing.pred_steps
     n = len(table)
     if n == 0 or not loop.predictions:
@@ -166,7 +178,7 @@ def memory_summary(loop) -> dict:
 
 def summarize(loop) -> dict:
     table = loop.recorder.table()
-    col = loop.recorder.col
+    col = loop.recorder.table_col
     dt = loop.timing.dt
     ticks = len(table)
     tq = table[:, [col["torque_l"], col["torque_r"]]] if ticks else np.zeros((0, 2))
@@ -174,8 +186,7 @@ def summarize(loop) -> dict:
     sched = loop.sched
     dl = loop.deadlines
     sim_s = ticks * dt
-    stage_ms = {s: _pct(table[:, col[f"{s}_us"]] * 1e-3) for s in ("read", "check", "obs", "sched", "mpc",
-                                                                   "safety", "write")} if ticks else {}
+    stage_ms = {s: _pct(table[:, col[f"{s}_us"]] * 1e-3) for s in SUMMARY_STAGES} if ticks else {}
     scheduled = sched.scheduled_requests
     out = {
         "ticks": ticks,

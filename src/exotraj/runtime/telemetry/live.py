@@ -89,8 +89,8 @@ class LiveView:
         r, cur = rec.r, rec.cur
         if r > 0:
             row = cur[r - 1].copy()
-        elif rec.chunks:
-            row = rec.chunks[-1][-1].copy()
+        elif rec.last_chunk is not None:
+            row = rec.last_chunk[-1].copy()
         else:
             return None
         return row if row[self._tick_col] == row[self._tick_col] else None

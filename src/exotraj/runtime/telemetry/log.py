@@ -190,41 +190,57 @@ def read_log(path: str | Path):
 
 
 class TickRecorder:
-    """Rows of the run in one-second chunks, kept in memory for the summary and sent to the log."""
+    """Rows of the run in one-second chunks, sent whole to the log and kept in memory for the
+    summary: every column, or only ``keep`` (the log holds the rest).
 
-    def __init__(self, columns: list[str], chunk_rows: int, writer: LogWriter | None = None) -> None:
+    ``col``: a column's index in the row being written (``cur``); ``table_col``: its index in
+    :meth:`table`, which has the kept columns only. ``last_chunk``: the last whole chunk, every
+    column (what a live viewer reads between two chunks)."""
+
+    def __init__(self, columns: list[str], chunk_rows: int, writer: LogWriter | None = None,
+                 keep: list[str] | None = None) -> None:
         self.columns = list(columns)
         self.col = {c: i for i, c in enumerate(self.columns)}
+        unknown = sorted(set(keep or ()) - set(self.col))
+        if unknown:
+            raise ValueError(f"columns to keep {unknown} are not in the row")
+        self.kept = [c for c in self.columns if c in set(keep)] if keep is not None else list(self.columns)
+        self.table_col = {c: i for i, c in enumerate(self.kept)}
+        self._keep_idx = np.array([self.col[c] for c in self.kept]) if keep is not None else None
         self.chunk_rows = int(chunk_rows)
         self.writer = writer
         self.chunks: list[np.ndarray] = []
+        self.last_chunk: np.ndarray | None = None
+        self.cur = np.full((self.chunk_rows, len(self.columns)), np.nan)
+        self.r = 0
+
+    def _kept(self, rows: np.ndarray) -> np.ndarray:
+        return rows if self._keep_idx is None else rows[:, self._keep_idx]
+
+    def _close_chunk(self, rows: np.ndarray) -> None:
+        self.last_chunk = rows
+        self.chunks.append(self._kept(rows))
+        if self.writer is not None:
+            self.writer.put(rows)
         self.cur = np.full((self.chunk_rows, len(self.columns)), np.nan)
         self.r = 0
 
     def commit(self) -> None:
         self.r += 1
         if self.r == self.chunk_rows:
-            self.chunks.append(self.cur)
-            if self.writer is not None:
-                self.writer.put(self.cur)
-            self.cur = np.full((self.chunk_rows, len(self.columns)), np.nan)
-            self.r = 0
+            self._close_chunk(self.cur)
 
     def finish(self) -> None:
         if self.r:
-            part = self.cur[: self.r].copy()
-            self.chunks.append(part)
-            if self.writer is not None:
-                self.writer.put(part)
-            self.cur = np.full((self.chunk_rows, len(self.columns)), np.nan)
-            self.r = 0
+            self._close_chunk(self.cur[: self.r].copy())
 
     def table(self) -> np.ndarray:
-        parts = self.chunks + ([self.cur[: self.r]] if self.r else [])
-        return np.concatenate(parts, axis=0) if parts else np.empty((0, len(self.columns)))
+        """The kept columns of every row so far (``table_col`` indexes it)."""
+        parts = self.chunks + ([self._kept(self.cur[: self.r])] if self.r else [])
+        return np.concatenate(parts, axis=0) if parts else np.empty((0, len(self.kept)))
 
     def column(self, name: str) -> np.ndarray:
-        return self.table()[:, self.col[name]]
+        return self.table()[:, self.table_col[name]]
 
 
 def parquet_to_mcap(src: str | Path, dst: str | Path, dt: float | None = None) -> int:
