@@ -45,7 +45,6 @@ from exotraj.data.preprocess import PreparedTrial
 from exotraj.data.splits import SplitConfig, segment_record
 from exotraj.data.windows import Segment, WindowSet
 from exotraj.errors import ConfigError, ExotrajError
-from exotraj.models.rehearsal import FT_REHEARSAL
 from exotraj.validation import in_range, nonnegative, positive, positive_int, validate_fields
 
 SPLITS = ("by-subject", "by-time")
@@ -410,12 +409,12 @@ def _zeros_like(ade: dict) -> dict:
 def _rehearsal_data(source_dir, data: TransferData, cfg: TransferConfig, log) -> float:
     """The rehearsal share of the fine-tuned rows, with the source's training data loaded into
     ``data`` once when it is needed and not there yet (see :class:`TransferConfig`)."""
-    from exotraj.models.rehearsal import rehearsal_data
+    from exotraj.models.rehearsal import rehearsal_data, share_of
 
     if "fine-tuned" not in cfg.modes or all(k == 0 for k in cfg.adapt_minutes):
         return 0.0
     if data.replay:
-        return FT_REHEARSAL if cfg.rehearsal is None else float(cfg.rehearsal)
+        return share_of(cfg.rehearsal)
     share, data.replay, data.replay_record = rehearsal_data(source_dir, data.adapt_preprocess, cfg.rehearsal,
                                                             cfg.replay_root, log)
     return share

@@ -105,6 +105,11 @@ def rehearsal_windows(train_ws, replay: list, share: float, seed: int):
     return ws, {"share": float(share), "replay_windows": len(rep), "adapt_windows": len(train_ws)}
 
 
+def share_of(share: float | None) -> float:
+    """The rehearsal share asked for, or the default (:data:`FT_REHEARSAL`) for None."""
+    return FT_REHEARSAL if share is None else float(share)
+
+
 def rehearsal_data(parent_run_dir, preprocess: dict, share: float | None, roots: str | None = None,
                    log=None) -> tuple[float, list, list[dict]]:
     """``(share, the parent's training trials, their record)`` for fine-tuning with rehearsal
@@ -112,7 +117,7 @@ def rehearsal_data(parent_run_dir, preprocess: dict, share: float | None, roots:
     where the parent's data cannot be found it is off (share 0), saying so; a share that was
     asked for and cannot be had is an error."""
     wanted = share is not None
-    share = FT_REHEARSAL if share is None else float(share)
+    share = share_of(share)
     if share <= 0:
         return 0.0, [], []
     try:

@@ -22,6 +22,7 @@ import numpy as np
 
 from exotraj.data.channels import HIP_ANGLE
 from exotraj.data.preprocess import velocity_labels
+from exotraj.runtime.loop import STAGES
 
 
 def _pct(x) -> dict:
@@ -33,15 +34,11 @@ def _pct(x) -> dict:
     return {"p50": round(float(p50), 4), "p99": round(float(p99), 4), "max": round(float(x.max()), 4)}
 
 
-#: the loop's stages whose time the summary reports
-SUMMARY_STAGES = ("read", "check", "obs", "sched", "mpc", "safety", "write")
-
-
 def summary_columns(columns: list[str]) -> list[str]:
     """The columns of a tick's row that :func:`summarize` reads (of ``columns``, the row's)."""
     want = {"session", "new_sample", HIP_ANGLE["l"], HIP_ANGLE["r"], "torque_l", "torque_r", "tick_us",
             "infer_sync_us", "wake_late_us", "safety_state", "deadline_miss", "solver_path", "solver_iters",
-            "solve_us", "tick_cpu_us", *[f"{s}_us" for s in SUMMARY_STAGES]}
+            "solve_us", "tick_cpu_us", *[f"{s}_us" for s in STAGES]}
     return [c for c in columns if c in want]
 
 
@@ -186,7 +183,7 @@ def summarize(loop) -> dict:
     sched = loop.sched
     dl = loop.deadlines
     sim_s = ticks * dt
-    stage_ms = {s: _pct(table[:, col[f"{s}_us"]] * 1e-3) for s in SUMMARY_STAGES} if ticks else {}
+    stage_ms = {s: _pct(table[:, col[f"{s}_us"]] * 1e-3) for s in STAGES} if ticks else {}
     scheduled = sched.scheduled_requests
     out = {
         "ticks": ticks,
